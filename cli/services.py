@@ -1,0 +1,50 @@
+"""`palro router` and `palro sim`: long-running processes."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+
+from cli.common import bus_command
+from palro_svc import bus as busmod
+from palro_svc.lifecycle import install_stop_signals, setup_logging
+
+
+@bus_command
+def router(*, bus: busmod.BusConfig) -> None:
+    """Run a zenoh router (default: listen on tcp/127.0.0.1:7447)."""
+    from palro_svc import router as router_svc
+
+    setup_logging("router")
+    router_svc.run(bus, install_stop_signals())
+
+
+@bus_command
+def sim(
+    *,
+    gui: Annotated[bool, typer.Option("--gui", help="open the PyBullet window")] = False,
+    fixed_base: Annotated[bool, typer.Option("--fixed-base", help="pin the torso in the air")] = False,
+    physics_hz: Annotated[float, typer.Option(help="physics rate, Hz")] = 240.0,
+    state_hz: Annotated[float, typer.Option(help="joint-state publish rate, Hz")] = 100.0,
+    speed: Annotated[float, typer.Option(help="simulated seconds per wall second; 0 = unpaced")] = 1.0,
+    watchdog: Annotated[float, typer.Option(help="follow mode holds after this many s without targets")] = 0.25,
+    initial_mode: Annotated[str, typer.Option("--initial-mode", help="hold, follow or teach")] = "hold",
+    duration: Annotated[float, typer.Option(help="stop after this many simulated s (0 = never)")] = 0.0,
+    bus: busmod.BusConfig,
+) -> None:
+    """Run the PyBullet emulator of the 20-joint humanoid on the bus."""
+    from palro_svc import robot_node, sim_service
+    from palro_svc.errors import BadRequest
+
+    if initial_mode not in robot_node.MODE_BY_NAME:
+        raise BadRequest(f"unknown mode {initial_mode!r}: use hold, follow or teach")
+    if speed < 0 or physics_hz <= 0 or state_hz <= 0 or watchdog <= 0:
+        raise BadRequest("speed must be >= 0 and the rates and watchdog > 0")
+    setup_logging("sim")
+    stop = install_stop_signals()
+    node = robot_node.NodeConfig(
+        state_rate_hz=state_hz, speed=speed, watchdog_s=watchdog,
+        initial_mode=initial_mode, duration_s=duration, service="sim",
+    )
+    sim_service.run(bus, sim_service.SimConfig(physics_hz, fixed_base, gui, node), stop)

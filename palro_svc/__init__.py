@@ -1,0 +1,1 @@
+"""palro services and their shared core."""

@@ -1,0 +1,114 @@
+"""Every key expression of the palro bus, in one place.
+
+proto/README.md documents each; no service writes a key string by hand.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+from palro_svc.errors import BadRequest
+
+ROOT = "palro"
+DEFAULT_ROBOT = "r1"
+
+# A robot id or a service name becomes one chunk of a key expression, so it
+# must not contain '/', '*', '$', '?', '#' or whitespace.
+_CHUNK = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
+
+
+def check_chunk(value: str, what: str = "robot id") -> str:
+    if not _CHUNK.match(value or ""):
+        raise BadRequest(
+            f"invalid {what} {value!r}: use 1-64 letters, digits, '_' or '-'"
+        )
+    return value
+
+
+@dataclass(frozen=True)
+class RobotKeys:
+    """The keys of one robot, `palro/<robot>/...`."""
+
+    robot: str
+
+    def __post_init__(self):
+        check_chunk(self.robot)
+
+    @property
+    def prefix(self) -> str:
+        return f"{ROOT}/{self.robot}"
+
+    # -- the robot (emulator or hardware adapter) --------------------------
+    @property
+    def description(self) -> str:
+        return f"{self.prefix}/description"
+
+    @property
+    def state(self) -> str:
+        return f"{self.prefix}/joints/state"
+
+    @property
+    def target(self) -> str:
+        return f"{self.prefix}/joints/target"
+
+    @property
+    def mode(self) -> str:
+        return f"{self.prefix}/mode"
+
+    @property
+    def status(self) -> str:
+        return f"{self.prefix}/status"
+
+    @property
+    def render(self) -> str:
+        return f"{self.prefix}/render"
+
+    @property
+    def teach_guide(self) -> str:
+        """Emulator only: the virtual demonstrator's hand in teach mode."""
+        return f"{self.prefix}/teach/guide"
+
+    # -- the recorder and its demonstration store ---------------------------
+    @property
+    def recorder_start(self) -> str:
+        return f"{self.prefix}/recorder/start"
+
+    @property
+    def recorder_stop(self) -> str:
+        return f"{self.prefix}/recorder/stop"
+
+    @property
+    def recorder_status(self) -> str:
+        return f"{self.prefix}/recorder/status"
+
+    @property
+    def recorder_progress(self) -> str:
+        return f"{self.prefix}/recorder/progress"
+
+    def demos(self, verb: str) -> str:
+        """`list`, `get`, `delete`, `rename`, `put`."""
+        return f"{self.prefix}/demos/{verb}"
+
+    # -- liveliness ----------------------------------------------------------
+    def alive(self, service: str) -> str:
+        return f"{self.prefix}/alive/{check_chunk(service, 'service name')}"
+
+
+def alive_global(service: str) -> str:
+    """Liveliness token of a service not tied to one robot."""
+    return f"{ROOT}/alive/{check_chunk(service, 'service name')}"
+
+
+# Every liveliness token on the bus: `palro/alive/*` and `palro/*/alive/*`.
+ALIVE_ALL = f"{ROOT}/**"
+
+
+def service_from_alive_key(key: str) -> tuple[str | None, str] | None:
+    """`palro/r1/alive/sim` -> ("r1", "sim"); `palro/alive/x` -> (None, "x")."""
+    parts = key.split("/")
+    if len(parts) == 3 and parts[0] == ROOT and parts[1] == "alive":
+        return None, parts[2]
+    if len(parts) == 4 and parts[0] == ROOT and parts[2] == "alive":
+        return parts[1], parts[3]
+    return None

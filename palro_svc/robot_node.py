@@ -1,0 +1,333 @@
+"""The robot on the bus: the protocol side of the emulator and of any adapter.
+
+`run(backend, bus, config)` serves one `RobotBackend` on the palro keys:
+
+- publishes `JointState` on `palro/<robot>/joints/state` (100 Hz) and
+  `RobotStatus` on `palro/<robot>/status` (10 Hz);
+- answers `palro/<robot>/description` and `palro/<robot>/mode`, and
+  `palro/<robot>/render` when the backend can render;
+- in `follow`, tracks the newest `JointTarget` from
+  `palro/<robot>/joints/target` through the SafetyFilter (limits and
+  velocity), and holds the pose when targets stop for `watchdog_s` seconds;
+- in `teach`, makes the joints compliant and keeps streaming states.
+
+Everything that touches the backend runs on the one control-loop thread;
+zenoh callbacks only hand work over to it.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections import deque
+from concurrent.futures import Future
+from dataclasses import dataclass
+
+import numpy as np
+
+from palro.v1 import common_pb2, robot_pb2
+from palro_svc import bus
+from palro_svc.backend import RobotBackend
+from palro_svc.errors import BadRequest, Busy
+from palro_svc.keys import RobotKeys
+from palro_svc.safety import SafetyFilter, TargetRejected, validate_target
+
+log = logging.getLogger("palro.robot")
+
+MODE_NAMES = {
+    robot_pb2.MODE_HOLD: "hold",
+    robot_pb2.MODE_FOLLOW: "follow",
+    robot_pb2.MODE_TEACH: "teach",
+}
+MODE_BY_NAME = {v: k for k, v in MODE_NAMES.items()}
+
+
+@dataclass
+class NodeConfig:
+    state_rate_hz: float = 100.0
+    status_rate_hz: float = 10.0
+    # Follow mode holds the pose when no target came for this long (robot time).
+    watchdog_s: float = 0.25
+    # Robot seconds per wall second; 0 runs a simulated robot unpaced.
+    speed: float = 1.0
+    # Control period for backends without a physics step (hardware), Hz.
+    control_hz: float = 200.0
+    service: str = "sim"
+    initial_mode: str = "hold"
+    # Stop after this much robot time (0: run until stopped); for benchmarks.
+    duration_s: float = 0.0
+
+
+class RobotNode:
+    def __init__(self, backend: RobotBackend, keys: RobotKeys, config: NodeConfig):
+        if config.speed < 0:
+            raise ValueError("speed must be >= 0")
+        if config.speed == 0 and not backend.simulated:
+            raise ValueError("only a simulated robot can run unpaced")
+        self.backend = backend
+        self.keys = keys
+        self.config = config
+        model = backend.model
+        self.n = model.n
+        self.filter = SafetyFilter(model.lower, model.upper, model.max_velocity)
+        self.dt = backend.physics_dt or 1.0 / config.control_hz
+        self.mode = MODE_BY_NAME[config.initial_mode]
+        self.refusals = bus.Refusals(log)
+        self.targets: bus.Latest[robot_pb2.JointTarget] = bus.Latest()
+        self._work: queue.SimpleQueue = queue.SimpleQueue()
+        self.t = 0.0  # robot time, s
+        self.accepted = 0
+        self.clamped = 0
+        self.last_target_t = -1e9
+        self.last_source = ""
+        self.holding = False
+        self._latency_us: deque[float] = deque(maxlen=2000)
+        self._wall0 = 0.0
+        self._state_seq = 0
+        self._last_measured = None
+        self._rtf = 0.0
+        # Velocity budget of the current step already spent on targets that
+        # were applied the moment they arrived.
+        self._spent = 0.0
+
+    # -- work handed over from zenoh threads --------------------------------
+    def _on_loop(self, fn, timeout: float = 5.0):
+        """Run `fn` on the control loop and wait for its result."""
+        fut: Future = Future()
+        self._work.put((fn, fut))
+        try:
+            return fut.result(timeout=timeout)
+        except TimeoutError:
+            raise Busy("the robot's control loop did not answer in time") from None
+
+    def _run_work(self) -> None:
+        while True:
+            try:
+                fn, fut = self._work.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                fut.set_result(fn())
+            except BaseException as exc:  # delivered to the waiting query
+                fut.set_exception(exc)
+
+    # -- queryables --------------------------------------------------------
+    def _handle_description(self, _req) -> robot_pb2.RobotDescription:
+        desc = self.backend.model.to_description()
+        desc.robot_id = self.keys.robot
+        desc.state_rate_hz = self.config.state_rate_hz
+        return desc
+
+    def _handle_mode(self, req: robot_pb2.ModeRequest) -> robot_pb2.ModeReply:
+        if req.mode == robot_pb2.MODE_UNSPECIFIED:
+            return robot_pb2.ModeReply(mode=self.mode, previous=self.mode)
+        if req.mode not in MODE_NAMES:
+            raise BadRequest(f"unknown mode value {req.mode}")
+        return self._on_loop(lambda: self._set_mode(req.mode))
+
+    def _handle_render(self, req: robot_pb2.RenderRequest) -> robot_pb2.RenderReply:
+        w = req.width or 640
+        h = req.height or 480
+        if not (16 <= w <= 1920 and 16 <= h <= 1080):
+            raise BadRequest("render size must be within 16x16 .. 1920x1080")
+        yaw = req.yaw if req.HasField("yaw") else 30.0
+        pitch = req.pitch if req.HasField("pitch") else -15.0
+        dist = req.distance or 1.0
+        png = self._on_loop(lambda: self.backend.render_png(w, h, yaw, pitch, dist), timeout=30)
+        return robot_pb2.RenderReply(png=png, width=w, height=h)
+
+    def _on_guide(self, msg: robot_pb2.JointTarget) -> None:
+        try:
+            pose = validate_target(msg.position, self.n)
+        except TargetRejected as exc:
+            self.refusals.refuse(exc.reason, str(exc))
+            return
+        pose, _ = self.filter.clamp(pose)
+        self._work.put((lambda: self.backend.set_guide(pose), Future()))
+
+    # -- modes -------------------------------------------------------------
+    def _set_mode(self, mode: int) -> robot_pb2.ModeReply:
+        previous = self.mode
+        if mode == previous:
+            return robot_pb2.ModeReply(mode=mode, previous=previous)
+        if previous == robot_pb2.MODE_TEACH:
+            # Leave teach where the demonstrator left the limbs: no jump.
+            self.filter.reset(self.backend.read().position)
+            self.backend.set_compliant(False)
+        if mode == robot_pb2.MODE_TEACH:
+            self.backend.set_compliant(True)
+        self.filter.hold()
+        self.holding = mode == robot_pb2.MODE_FOLLOW
+        self.targets.take()  # a target sent before follow must not fire now
+        self.mode = mode
+        log.info("mode %s -> %s", MODE_NAMES.get(previous), MODE_NAMES[mode])
+        return robot_pb2.ModeReply(mode=mode, previous=previous)
+
+    # -- control -----------------------------------------------------------
+    def _accept_target(self, msg: robot_pb2.JointTarget) -> bool:
+        try:
+            goal = validate_target(msg.position, self.n)
+        except TargetRejected as exc:
+            self.refusals.refuse(exc.reason, f"{exc} (source {msg.source or '?'})")
+            return False
+        if self.filter.set_goal(goal):
+            self.clamped += 1
+        self.accepted += 1
+        self.last_target_t = self.t
+        self.last_source = msg.source
+        self.holding = False
+        if msg.stamp_ns:
+            self._latency_us.append((time.time_ns() - msg.stamp_ns) / 1e3)
+        return True
+
+    def _control(self, budget: float) -> None:
+        """Move the command by at most `budget` seconds of velocity limit."""
+        if self.mode == robot_pb2.MODE_TEACH:
+            return
+        if self.mode == robot_pb2.MODE_FOLLOW and not self.holding:
+            if self.t - self.last_target_t > self.config.watchdog_s:
+                self.filter.hold()
+                self.holding = True
+                log.info("no target for %.2fs: holding the pose", self.config.watchdog_s)
+        self.backend.command(self.filter.step(budget))
+
+    def _wall_of(self, robot_t: float) -> float:
+        return self._wall0 + robot_t / self.config.speed
+
+    def _wait_until(self, robot_t: float, stop: threading.Event) -> None:
+        """Sleep until the wall time of `robot_t`, applying targets the moment
+        they arrive (so target-to-motor latency is not a control period)."""
+        if self.config.speed == 0:
+            if self.mode == robot_pb2.MODE_FOLLOW and (msg := self.targets.take()) is not None:
+                if self._accept_target(msg):
+                    self._control(0.0)
+            return
+        deadline = self._wall_of(robot_t)
+        stepped_at = self.t + self._spent
+        while not stop.is_set():
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return
+            if self.mode == robot_pb2.MODE_FOLLOW:
+                msg = self.targets.wait(min(left, 0.05))
+                if msg is not None and self._accept_target(msg):
+                    # Spend the part of this step that has already passed.
+                    now_t = (time.monotonic() - self._wall0) * self.config.speed
+                    used = min(max(now_t - stepped_at, 0.0), robot_t - stepped_at)
+                    self._control(used)
+                    stepped_at += used
+                    self._spent += used
+            else:
+                # Sub-millisecond precision: sleep coarse, then spin briefly.
+                time.sleep(left - 0.0005 if left > 0.002 else min(left, 0.0002))
+
+    def _publish_state(self, pub_state) -> None:
+        m = self.backend.read()
+        self._last_measured = m
+        self._state_seq += 1
+        pub_state.put(
+            robot_pb2.JointState(
+                stamp_ns=time.time_ns(),
+                seq=self._state_seq,
+                position=m.position.tolist(),
+                velocity=m.velocity.tolist(),
+                effort=m.effort.tolist(),
+            )
+        )
+        if self.mode == robot_pb2.MODE_TEACH:
+            self.filter.reset(m.position)
+
+    def status(self) -> robot_pb2.RobotStatus:
+        m = self._last_measured
+        tilt = float(m.torso_tilt) if m is not None else float("nan")
+        upright = bool(np.isfinite(tilt) and tilt < self.backend.upright_threshold) if m else False
+        lat = sorted(self._latency_us)
+        return robot_pb2.RobotStatus(
+            stamp_ns=time.time_ns(),
+            mode=self.mode,
+            torso_tilt=tilt,
+            upright=upright,
+            targets_accepted=self.accepted,
+            targets_rejected=self.refusals.total,
+            targets_clamped=self.clamped,
+            watchdog_holding=self.holding and self.mode == robot_pb2.MODE_FOLLOW,
+            last_rejection=self.refusals.last,
+            sim_time=self.t,
+            realtime_factor=self._rtf,
+            last_target_source=self.last_source,
+            target_latency_p50_us=lat[len(lat) // 2] if lat else 0.0,
+            target_latency_p99_us=lat[min(len(lat) - 1, int(len(lat) * 0.99))] if lat else 0.0,
+        )
+
+    # -- main loop ---------------------------------------------------------
+    def run(self, session, stop: threading.Event) -> None:
+        k = self.keys
+        pub_state = bus.publisher(session, k.state, robot_pb2.JointState, bus.STATE)
+        pub_status = bus.publisher(session, k.status, robot_pb2.RobotStatus, bus.STATUS)
+        handles = [
+            bus.subscribe(session, k.target, robot_pb2.JointTarget, self.targets.offer, self.refusals),
+            bus.serve(session, k.description, common_pb2.Empty, self._handle_description),
+            bus.serve(session, k.mode, robot_pb2.ModeRequest, self._handle_mode, self.refusals),
+            bus.serve(session, k.render, robot_pb2.RenderRequest, self._handle_render, self.refusals),
+        ]
+        if hasattr(self.backend, "set_guide"):
+            handles.append(bus.subscribe(session, k.teach_guide, robot_pb2.JointTarget, self._on_guide, self.refusals))
+        token = bus.declare_alive(session, k.alive(self.config.service))
+
+        start = self.backend.read()
+        self.filter.reset(start.position)
+        if self.mode == robot_pb2.MODE_TEACH:
+            self.backend.set_compliant(True)
+        state_period = 1.0 / self.config.state_rate_hz
+        status_every = max(1, round(self.config.state_rate_hz / self.config.status_rate_hz))
+        next_pub = 0.0
+        n_pub = 0
+        self._wall0 = time.monotonic()
+        rtf_wall, rtf_t = self._wall0, 0.0
+        log.info(
+            "robot %s up: %d joints, state %.0f Hz, step %.2f ms, speed %s",
+            k.robot, self.n, self.config.state_rate_hz, self.dt * 1e3, self.config.speed or "unpaced",
+        )
+        try:
+            while not stop.is_set():
+                if self.config.duration_s and self.t >= self.config.duration_s:
+                    break
+                self._run_work()
+                next_step = self.t + self.dt
+                if next_pub <= next_step - 1e-12:
+                    # A state falls due before the next step: publish on time.
+                    self._wait_until(next_pub, stop)
+                    self._publish_state(pub_state)
+                    n_pub += 1
+                    next_pub = n_pub * state_period
+                    if n_pub % status_every == 0:
+                        now = time.monotonic()
+                        if now > rtf_wall:
+                            self._rtf = (self.t - rtf_t) / (now - rtf_wall)
+                        rtf_wall, rtf_t = now, self.t
+                        pub_status.put(self.status())
+                    continue
+                self._wait_until(next_step, stop)
+                if self.mode == robot_pb2.MODE_FOLLOW and (msg := self.targets.take()) is not None:
+                    self._accept_target(msg)
+                self._control(max(self.dt - self._spent, 0.0))
+                self._spent = 0.0
+                self.backend.advance(self.dt)
+                self.t = next_step
+        finally:
+            token.undeclare()
+            for h in handles:
+                h.undeclare()
+            log.info(
+                "robot %s stopping: %.1f s robot time, %d targets accepted, %d refused",
+                k.robot, self.t, self.accepted, self.refusals.total,
+            )
+
+
+def run(backend: RobotBackend, bus_config: bus.BusConfig, config: NodeConfig, stop: threading.Event) -> None:
+    """Serve `backend` on the bus until `stop` is set (or `duration_s` passes)."""
+    node = RobotNode(backend, RobotKeys(bus_config.robot), config)
+    with bus.open_session(bus_config) as session:
+        node.run(session, stop)
