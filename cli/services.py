@@ -48,3 +48,27 @@ def sim(
         initial_mode=initial_mode, duration_s=duration, service="sim",
     )
     sim_service.run(bus, sim_service.SimConfig(physics_hz, fixed_base, gui, node), stop)
+
+
+@bus_command
+def demo(
+    *,
+    out: Annotated[str, typer.Option("--out", help="report folder")] = "demo-report",
+    bus: busmod.BusConfig,
+) -> None:
+    """The main job end to end: start a local stack (or join one with --connect) and write a report."""
+    import signal
+    from pathlib import Path
+
+    from cli.common import console
+    from palro_svc import demo as demo_svc
+
+    setup_logging("demo")
+
+    def _term(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, _term)
+    report = demo_svc.run(demo_svc.DemoConfig(out=Path(out), connect=bus.connect or None, robot=bus.robot))
+    console.print((report / "summary.md").read_text())
+    console.print(f"report in {report}/")

@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import queue
 import re
 import threading
 import time
@@ -127,7 +128,7 @@ def _one_line(exc: BaseException) -> str:
     text = str(exc).strip().splitlines()
     line = text[0] if text else type(exc).__name__
     # zenoh appends the Rust source location: " at /path/file.rs:123."
-    return re.sub(r"\s+at \S+\.rs:\d+\.?$", "", line)
+    return re.sub(r"\s+at \S+\.rs:\d+\.?", "", line)
 
 
 _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream|unixpipe|serial|vsock)/\S+$")
@@ -152,10 +153,9 @@ def open_session(cfg: BusConfig) -> Iterator[zenoh.Session]:
     try:
         session = zenoh.open(conf)
     except Exception as exc:
-        raise BusError(
-            f"cannot join the bus ({cfg.describe()}): {_one_line(exc)}"
-            " — is `palro router` running there?"
-        ) from exc
+        hint = (" — is another router on that port?" if cfg.effective_mode() == "router"
+                else " — is `palro router` running there?")
+        raise BusError(f"cannot join the bus ({cfg.describe()}): {_one_line(exc)}{hint}") from exc
     with session:
         yield session
 
@@ -360,21 +360,39 @@ def _error_payload(exc: PalroError) -> bytes:
     return common_pb2.Error(code=exc.code, message=str(exc)).SerializeToString()
 
 
+class Served:
+    """A queryable, optionally with its own worker thread."""
+
+    def __init__(self, queryable, work: "queue.SimpleQueue | None" = None, thread=None):
+        self._queryable = queryable
+        self._work = work
+        self._thread = thread
+
+    def undeclare(self) -> None:
+        self._queryable.undeclare()
+        if self._work is not None:
+            self._work.put(None)
+            self._thread.join(5)
+
+
 def serve(
     session: zenoh.Session,
     key: str,
     request_type: type[M],
     handler: Callable[[M], Message],
     refusals: Refusals | None = None,
-):
+    worker: bool = False,
+) -> Served:
     """Declare a queryable that decodes requests and encodes replies.
 
     A PalroError raised by the handler becomes an error reply carrying a
     `palro.v1.Error`; any other exception is logged and answered as
-    "internal", and the service goes on.
+    "internal", and the service goes on. With `worker=True` the handler runs
+    on a thread of its own instead of zenoh's, so it may take its time or
+    query the bus itself.
     """
 
-    def _callback(query: zenoh.Query) -> None:
+    def _handle(query: zenoh.Query) -> None:
         try:
             payload = query.payload
             req = decode(payload, request_type) if payload is not None else request_type()
@@ -387,8 +405,21 @@ def serve(
         except Exception as exc:
             log.exception("query on %s failed", key)
             _reply_err(query, PalroError(f"internal error: {_one_line(exc)}"))
+        finally:
+            query.drop()  # the reply is final once the query is dropped
 
-    return session.declare_queryable(key, _callback)
+    if not worker:
+        return Served(session.declare_queryable(key, _handle))
+
+    work: queue.SimpleQueue = queue.SimpleQueue()
+
+    def _loop() -> None:
+        while (query := work.get()) is not None:
+            _handle(query)
+
+    thread = threading.Thread(target=_loop, name=f"serve {key}", daemon=True)
+    thread.start()
+    return Served(session.declare_queryable(key, work.put), work, thread)
 
 
 def _reply_err(query: zenoh.Query, exc: PalroError) -> None:

@@ -90,9 +90,25 @@ class RobotKeys:
         """`list`, `get`, `delete`, `rename`, `put`."""
         return f"{self.prefix}/demos/{verb}"
 
+    # -- the generator ---------------------------------------------------------
+    def generator(self, verb: str) -> str:
+        """`play`, `stop`, `state` (queries) and `status` (publication)."""
+        return f"{self.prefix}/generator/{verb}"
+
     # -- liveliness ----------------------------------------------------------
     def alive(self, service: str) -> str:
         return f"{self.prefix}/alive/{check_chunk(service, 'service name')}"
+
+
+# -- services not tied to one robot ---------------------------------------------
+TRAINER_TRAIN = f"{ROOT}/trainer/train"
+TRAINER_CANCEL = f"{ROOT}/trainer/cancel"
+TRAINER_JOB = f"{ROOT}/trainer/job"
+TRAINER_JOBS = f"{ROOT}/trainer/jobs"
+TRAINER_PROGRESS = f"{ROOT}/trainer/progress"
+MODELS_LIST = f"{ROOT}/models/list"
+MODELS_GET = f"{ROOT}/models/get"
+MODELS_INFO = f"{ROOT}/models/info"
 
 
 def alive_global(service: str) -> str:

@@ -1,0 +1,296 @@
+"""`palro recorder` and `palro teach record`: giving the robot its teacher signals.
+
+`palro teach record NAME --choreo FILE` plays a keyframe choreography in
+follow mode while the recorder records. Without --choreo the robot goes
+compliant (teach mode) and keys drive the take:
+
+    r / space   start; while recording: discard and start again (re-record)
+    s / Enter   stop and save, then exit
+    d           discard the take, stay ready
+    q / Ctrl-C  quit (a take in progress is saved first)
+
+Keys work in a plain terminal and over SSH (termios cbreak, no desktop) and
+from a pipe, so a script can drive a take.
+"""
+
+from __future__ import annotations
+
+import os
+import select
+import sys
+import termios
+import threading
+import time
+import tty
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.console import Group
+from rich.live import Live
+from rich.table import Table
+from rich.text import Text
+
+from cli.common import bus_command, console, err_console
+from palro_svc import bus as busmod
+from palro_svc.lifecycle import install_stop_signals, setup_logging
+
+teach_app = typer.Typer(help="Demonstrate motions to the robot and record them.", no_args_is_help=True)
+
+DataDir = Annotated[Optional[Path], typer.Option(
+    "--data-dir", envvar="PALRO_DATA", help="where demos are stored (default: the user's data dir)")]
+
+
+@bus_command
+def recorder(
+    *,
+    data_dir: DataDir = None,
+    min_samples: Annotated[int, typer.Option(help="flag demos with fewer samples as too_short")] = 20,
+    flush_period: Annotated[float, typer.Option(help="s between fsyncs of a recording in progress")] = 0.25,
+    bus: busmod.BusConfig,
+) -> None:
+    """Run the recorder: records joint states into demos and serves the demo store."""
+    from palro_svc import recorder as rec
+    from palro_svc.errors import BadRequest
+
+    if min_samples < 1 or flush_period <= 0:
+        raise BadRequest("--min-samples must be >= 1 and --flush-period > 0")
+    setup_logging("recorder")
+    stop = install_stop_signals()
+    cfg = rec.RecorderConfig(min_samples=min_samples, flush_period_s=flush_period)
+    if data_dir is not None:
+        cfg.data_dir = data_dir
+    rec.run(bus, cfg, stop)
+
+
+# ---------------------------------------------------------------------------
+# The live view
+# ---------------------------------------------------------------------------
+
+
+def _bar(value: float, lo: float, hi: float, width: int = 14) -> Text:
+    frac = 0.5 if hi <= lo else min(max((value - lo) / (hi - lo), 0.0), 1.0)
+    k = round(frac * (width - 1))
+    zero = None if not lo < 0 < hi else round((0 - lo) / (hi - lo) * (width - 1))
+    cells = ["·"] * width
+    if zero is not None:
+        cells[zero] = "|"
+    cells[k] = "█"
+    return Text("".join(cells), style="cyan")
+
+
+def view(model, status, position, headline: str, help_line: str = "") -> Group:
+    """Elapsed time, sample count and one bar per joint (its limits as the ends)."""
+    recording = status is not None and status.recording
+    head = Text()
+    head.append("● REC " if recording else "○ ready ", style="bold red" if recording else "bold")
+    head.append(headline)
+    if status is not None and (recording or status.samples):
+        rate = status.samples / status.elapsed_s if status.elapsed_s > 0 else 0.0
+        head.append(f"   {status.elapsed_s:6.2f} s   {status.samples:6d} samples   {rate:5.1f} Hz")
+    table = Table(show_header=False, box=None, pad_edge=False)
+    for _ in range(2):
+        table.add_column(justify="right")
+        table.add_column()
+        table.add_column(justify="right")
+    rows = []
+    if position is not None and len(position) == model.n:
+        for j, spec in enumerate(model.joints):
+            rows.append((spec.name, _bar(position[j], spec.lower, spec.upper), f"{position[j]:+.2f}"))
+    half = (len(rows) + 1) // 2
+    for a, b in zip(rows[:half], rows[half:] + [("", "", "")] * (2 * half - len(rows))):
+        table.add_row(*a, *b)
+    parts = [head, table]
+    if help_line:
+        parts.append(Text(help_line, style="dim"))
+    return Group(*parts)
+
+
+class TerminalKeys:
+    """Single key presses from stdin: cbreak on a terminal, bytes from a pipe."""
+
+    def __init__(self):
+        self.fd = sys.stdin.fileno()
+        self._saved = None
+        self.eof = False
+
+    def __enter__(self):
+        if os.isatty(self.fd):
+            self._saved = termios.tcgetattr(self.fd)
+            tty.setcbreak(self.fd)  # keys arrive at once; Ctrl-C still signals
+        return self
+
+    def __exit__(self, *exc):
+        if self._saved is not None:
+            termios.tcsetattr(self.fd, termios.TCSADRAIN, self._saved)
+
+    def read(self, timeout: float) -> str | None:
+        if self.eof:
+            time.sleep(timeout)
+            return None
+        ready, _, _ = select.select([self.fd], [], [], timeout)
+        if not ready:
+            return None
+        ch = os.read(self.fd, 1)
+        if not ch:
+            self.eof = True
+            return "eof"
+        return ch.decode("utf-8", "replace")
+
+
+# ---------------------------------------------------------------------------
+# palro teach record
+# ---------------------------------------------------------------------------
+
+
+@teach_app.command("record")
+@bus_command
+def record(
+    name: Annotated[str, typer.Argument(help="the demo's name: letters, digits, '_' or '-'")],
+    choreo: Annotated[Optional[Path], typer.Option("--choreo", help="play this keyframe choreography "
+                      "(choreo/*.toml) in follow mode instead of teaching by hand")] = None,
+    notes: Annotated[str, typer.Option(help="free text stored with the demo")] = "",
+    tag: Annotated[Optional[list[str]], typer.Option("--tag", help="a tag (repeatable)")] = None,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="replace a demo of that name")] = False,
+    rate: Annotated[float, typer.Option(help="targets per second when playing a choreography")] = 50.0,
+    max_duration: Annotated[float, typer.Option(help="stop a hand-taught take after this many s (0: by key)")] = 0.0,
+    teach_mode: Annotated[bool, typer.Option("--teach-mode/--no-teach-mode",
+                          help="put the robot in teach mode for a hand-taught take")] = True,
+    *, bus: busmod.BusConfig,
+) -> None:
+    """Record a demonstration: a choreography played by the robot, or taught by hand."""
+    from palro_svc.demo_store import check_name
+    from palro_svc.demos_client import DemosClient, RecorderClient
+    from palro_svc.robot_client import RobotClient
+
+    check_name(name)
+    with busmod.open_session(bus) as session, RobotClient(session, bus.robot, source="choreo") as robot:
+        rc = RecorderClient(session, bus.robot)
+        st = rc.status()
+        if st.recording:
+            from palro_svc.errors import Busy
+
+            raise Busy(f"the recorder is already recording {st.name!r}")
+        if not overwrite and name in {m.name for m in DemosClient(session, bus.robot).list()}:
+            from palro_svc.errors import Conflict
+
+            raise Conflict(f"a demo named {name!r} exists; pass --overwrite to replace it")
+        model = robot.model()
+        if choreo is not None:
+            meta = _record_choreo(rc, robot, model, name, choreo, notes, tag or [], overwrite, rate)
+        else:
+            meta = _record_by_hand(rc, robot, model, name, notes, tag or [], overwrite, max_duration, teach_mode)
+    if not console.is_terminal:
+        console.line()  # the live view's last frame ends without a newline there
+    if meta is None:
+        console.print("nothing saved")
+        raise typer.Exit(1)
+    flags = f" [yellow]flags: {', '.join(meta.flags)}[/]" if meta.flags else ""
+    console.print(f"saved [bold]{meta.name}[/]: {meta.samples} samples, {meta.duration_s:.2f} s, "
+                  f"{meta.rate_hz:.1f} Hz, {len(meta.joint_names)} joints{flags}")
+
+
+def _record_choreo(rc, robot, model, name, path: Path, notes, tags, overwrite, rate):
+    from palro_svc import choreo as choreo_mod
+    from palro_svc.choreo_player import PlayerConfig, glide, play
+    from palro_svc.errors import BadRequest
+
+    if rate <= 0:
+        raise BadRequest("--rate must be > 0")
+    ch = choreo_mod.load(path, home=model.home)
+    ch.validate(model)
+    cfg = PlayerConfig(rate_hz=rate)
+    stop = threading.Event()
+    t_now = [0.0]
+    latest, sub = rc.watch()
+    states = robot.watch_states()
+    robot.mode("follow")
+    started = False
+    try:
+        glide(robot, ch.sample(0.0), cfg)
+        rc.start(name, method="keyframes", notes=notes, tags=tags, source=str(path), overwrite=overwrite)
+        started = True
+        with Live(console=console, refresh_per_second=8, transient=False) as live:
+            def tick(t: float) -> None:
+                t_now[0] = t
+                if int(t * cfg.rate_hz) % 5 == 0:
+                    pos = states.peek()
+                    live.update(view(model, latest.peek(), pos.position if pos else None,
+                                     f"{name}  ←  {path.name}  {min(t, ch.duration):5.2f}/{ch.duration:.2f} s"))
+
+            play(robot, ch, cfg, stop, tick)
+        status = rc.stop()
+        started = False
+        return status.last
+    finally:
+        if started:
+            try:
+                rc.stop(discard=True)
+                err_console.print(f"discarded the unfinished take of {name}")
+            except Exception:
+                pass
+        try:
+            robot.mode("hold")
+        except Exception:
+            pass
+        sub.undeclare()
+
+
+HELP = "r/space start (again: re-record)   s/Enter save   d discard   q quit"
+
+
+def _record_by_hand(rc, robot, model, name, notes, tags, overwrite, max_duration, teach_mode):
+    latest, sub = rc.watch()
+    states = robot.watch_states()
+    if teach_mode:
+        robot.mode("teach")
+    saved = None
+    recording = False
+    message = "teach mode: move the limbs, then press r" if teach_mode else "press r to start"
+
+    def start():
+        rc.start(name, method="kinesthetic", notes=notes, tags=tags, overwrite=overwrite,
+                 max_duration_s=max_duration)
+
+    try:
+        with TerminalKeys() as keys, Live(console=console, refresh_per_second=8) as live:
+            while True:
+                key = keys.read(0.1)
+                st = latest.peek()
+                if recording and st is not None and not st.recording and st.last.name == name \
+                        and st.last.created_ns:  # stopped by max_duration
+                    saved, recording = st.last, False
+                    break
+                if key in ("r", " "):
+                    if recording:
+                        rc.stop(discard=True)
+                        message = "discarded; recording again"
+                    start()
+                    recording = True
+                    message = message if message.startswith("discarded") else "recording"
+                elif key in ("s", "\n", "\r") and recording:
+                    saved, recording = rc.stop().last, False
+                    break
+                elif key == "d" and recording:
+                    rc.stop(discard=True)
+                    recording, message = False, "discarded; press r to record again"
+                elif key in ("q", "eof"):
+                    break
+                pos = states.peek()
+                live.update(view(model, rc.status() if recording else None, pos.position if pos else None,
+                                 f"{name}  {message}", HELP))
+    except KeyboardInterrupt:
+        pass
+    finally:
+        if recording:  # quit or Ctrl-C with a take in progress: keep it
+            try:
+                saved = rc.stop().last
+            except Exception as exc:
+                err_console.print(f"could not save the take: {exc}")
+        if teach_mode:
+            try:
+                robot.mode("hold")
+            except Exception:
+                pass
+        sub.undeclare()
+    return saved

@@ -1,0 +1,1 @@
+"""RNNPB core (Kuremoto et al.): model, training, generation, recognition, storage. See docs/rnnpb.md."""

@@ -1,0 +1,127 @@
+"""RNNPB configuration: the paper's symbols as named fields, plus our own.
+
+Fields marked "Table 1/3" come from Kuremoto et al. (PALRO RNNPB + Q-learning);
+everything else is a choice the paper leaves open (see docs/rnnpb.md for why).
+`config_from_preset("exp1", optimizer="paper")` builds a config and refuses
+unknown keys or wrong types, so a typo in a service's config is an error, not a
+silently ignored override.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, fields
+
+from palro_svc.rnnpb.errors import RNNPBError
+
+
+@dataclass(frozen=True)
+class RNNPBConfig:
+    # --- network size (Table 1/3) ------------------------------------------
+    n_in: int = 20  # N: input nodes = output nodes = joints modelled
+    n_hidden: int = 30  # H: hidden nodes, eq.(2)
+    n_pb: int = 2  # P: parametric-bias nodes
+    n_context: int = 30  # M: context nodes, eq.(4)
+    # --- eq.(1) sigmoid gradients (Table 1/3) --------------------------------
+    alpha: float = 2.0  # α: f(z) = 1/(1+exp(-αz)) for hidden and context nodes
+    alpha_pb: float = 5.0  # α_pb: same sigmoid for the PB nodes
+    # --- weights: BPTT learning rate (Table 1/3) -----------------------------
+    beta: float = 0.02  # β: plain gradient-descent rate on the weights ("paper" mode)
+    # --- eq.(5) PB update (Table 1/3) ----------------------------------------
+    eta1: float = 0.9  # η1: learning coefficient of the PB nodes
+    eta2: float = 0.9  # η2: momentum ("learning rate of PB nodes" in the paper)
+    l: int = 20  # l: width of the time window the PB delta is summed over
+    k1: float = 0.9  # k1: weight of the windowed back-propagated delta
+    k2: float = 0.9  # k2: weight of the smoothness (discrete Laplacian) term
+
+    # --- our choices (the paper is silent) -----------------------------------
+    bias: bool = True  # biases on hidden, output and context nodes
+    learn_c0: bool = True  # initial context is one learned vector shared by all primitives
+    pb_momentum: str = "iteration"  # eq.(5) η2·Δu^{t-1}: over learning "iteration"s (Tani) or "time" steps
+    pb_time_varying: bool = False  # True: u per time step (paper); False: one u per primitive, as generation uses
+    pb_step_clip: float = 0.02  # max norm of eq.(5)'s η1[...] term per (primitive, t); 0 = off (paper)
+    pb_init_std: float = 0.1  # std of the initial PB internal values (breaks symmetry)
+    optimizer: str = "adam"  # "paper": SGD(β) on weights; "adam": Adam + gradient clipping
+    adam_lr: float = 0.01  # Adam step size on the weights
+    adam_lr_final: float = 0.001  # cosine decay of the Adam step to this value over max_iters
+    grad_clip: float = 1.0  # max global norm of the weight gradient (adam mode)
+    # closed-loop training (eq.(7) applied during training, see docs/rnnpb.md):
+    closed_loop: str = "scheduled"  # "none" (teacher forcing, paper) | "scheduled"
+    r_train_start: float = 1.0  # teacher ratio r at iteration 0
+    r_train_end: float = 0.0  # teacher ratio r reached at cl_ramp_frac·max_iters
+    cl_ramp_frac: float = 0.15  # fraction of max_iters over which r goes start -> end
+    input_noise: float = 0.01  # std of Gaussian noise added to the input after eq.(7) (scaled units)
+    max_iters: int = 4000  # training length (also sets the r / lr schedules)
+    target_rmse: float = 0.0  # Trainer.run stops when rmse <= target (0 = never early)
+    init_scale: float = 1.0  # weights ~ U(±init_scale/sqrt(fan_in))
+    dtype: str = "float64"  # tiny matrices: float64 costs nothing on CPU and keeps BPTT exact
+    num_threads: int = 1  # torch threads for this process (1 is fastest at this size); 0 = leave
+    seed: int = 0
+    # recognition (Tani's mirror system: PB inferred with frozen weights):
+    rec_iters: int = 20  # gradient steps on the PB
+    rec_lr: float = 0.3  # Adam step on the PB internal value u
+    rec_starts: int = 0  # extra random starting points besides the K learned PBs
+    rec_burn_in: int = 3  # first steps left out of the error (the context is not yet settled)
+    rec_margin: float = 1.5  # thresholds = margin × worst calibration value
+
+    def __post_init__(self) -> None:
+        checks = [
+            (self.n_in > 0 and self.n_hidden > 0 and self.n_pb > 0 and self.n_context > 0, "sizes must be > 0"),
+            (self.alpha > 0 and self.alpha_pb > 0, "alpha and alpha_pb must be > 0"),
+            (self.l >= 0, "l must be >= 0"),
+            (self.pb_momentum in ("iteration", "time"), "pb_momentum must be 'iteration' or 'time'"),
+            (self.optimizer in ("paper", "adam"), "optimizer must be 'paper' or 'adam'"),
+            (self.closed_loop in ("none", "scheduled"), "closed_loop must be 'none' or 'scheduled'"),
+            (0.0 <= self.r_train_end <= 1.0 and 0.0 <= self.r_train_start <= 1.0, "teacher ratios must be in [0, 1]"),
+            (self.dtype in ("float32", "float64"), "dtype must be 'float32' or 'float64'"),
+            (self.max_iters > 0, "max_iters must be > 0"),
+        ]
+        for ok, msg in checks:
+            if not ok:
+                raise RNNPBError(f"RNNPBConfig: {msg}")
+
+
+# Table 1 (Experiment I, 20 joints) and Table 3 (Experiment II, 8 joints).
+PRESETS: dict[str, dict] = {
+    "exp1": dict(n_in=20, n_hidden=30, n_pb=2, n_context=30, beta=0.02, eta1=0.9, eta2=0.9,
+                 l=20, k1=0.9, k2=0.9, alpha=2.0, alpha_pb=5.0),
+    "exp2": dict(n_in=8, n_hidden=20, n_pb=2, n_context=30, beta=0.01, eta1=0.1, eta2=0.9,
+                 l=20, k1=0.8, k2=0.5, alpha=2.0, alpha_pb=5.0),
+}
+
+# What "paper-faithful" means for the fields the paper leaves open: plain
+# gradient descent, teacher forcing, no noise, a PB per time step, eq.(5) unclipped.
+PAPER_FAITHFUL = dict(optimizer="paper", closed_loop="none", input_noise=0.0, pb_step_clip=0.0, pb_time_varying=True)
+
+
+def _check_type(name: str, value, typ) -> object:
+    # dataclass annotations are strings under `from __future__ import annotations`
+    typ = {"int": int, "float": float, "bool": bool, "str": str}[typ] if isinstance(typ, str) else typ
+    if typ is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)  # 1 for 1.0 is fine
+    if typ is int and isinstance(value, bool) or not isinstance(value, typ):
+        raise RNNPBError(f"RNNPBConfig.{name} must be {typ.__name__}, got {type(value).__name__} {value!r}")
+    return value
+
+
+def make_config(base: dict | None = None, **overrides) -> RNNPBConfig:
+    """RNNPBConfig from a dict of fields (e.g. a stored model's config) with type checks."""
+    known = {f.name: f.type for f in fields(RNNPBConfig)}
+    merged = dict(base or {})
+    merged.update(overrides)
+    unknown = sorted(set(merged) - set(known))
+    if unknown:
+        raise RNNPBError(f"unknown RNNPB config key(s): {', '.join(unknown)}; known: {', '.join(known)}")
+    return RNNPBConfig(**{k: _check_type(k, v, known[k]) for k, v in merged.items()})
+
+
+def config_from_preset(name: str, **overrides) -> RNNPBConfig:
+    """Preset "exp1" (Table 1) or "exp2" (Table 3) with overrides checked by name and type."""
+    if name not in PRESETS:
+        raise RNNPBError(f"unknown RNNPB preset {name!r}; known: {', '.join(PRESETS)}")
+    return make_config(PRESETS[name], **overrides)
+
+
+def paper_faithful(cfg: RNNPBConfig, **overrides) -> RNNPBConfig:
+    """Same network, trained as the paper describes (SGD β, teacher forcing)."""
+    return make_config(dataclasses.asdict(cfg), **{**PAPER_FAITHFUL, **overrides})
