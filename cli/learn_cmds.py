@@ -35,38 +35,6 @@ def trainer(
     trainer_svc.run(bus, cfg, install_stop_signals())
 
 
-def start_training(session, request, on_progress=None, poll_s: float = 0.2):
-    """Start a job and follow it to its end; returns the final JobStatus."""
-    from palro.v1 import trainer_pb2
-    from palro_svc.keys import TRAINER_JOB, TRAINER_PROGRESS, TRAINER_TRAIN
-
-    st = busmod.call(session, TRAINER_TRAIN, request, trainer_pb2.JobStatus, timeout=60.0)
-    job = st.job_id
-    latest = busmod.Latest()
-    sub = busmod.subscribe(session, TRAINER_PROGRESS, trainer_pb2.JobStatus,
-                           lambda m: latest.offer(m) if m.job_id == job else None)
-    try:
-        last_check = time.monotonic()
-        while st.state in ("queued", "running"):
-            msg = latest.wait(poll_s)
-            if msg is not None:
-                st = msg
-            elif time.monotonic() - last_check > 2.0:
-                # A missed publication must not hang us: ask.
-                st = busmod.call(session, TRAINER_JOB, trainer_pb2.JobRef(job_id=job), trainer_pb2.JobStatus)
-                last_check = time.monotonic()
-            if on_progress is not None:
-                on_progress(st)
-    except KeyboardInterrupt:
-        from palro_svc.keys import TRAINER_CANCEL
-
-        busmod.call(session, TRAINER_CANCEL, trainer_pb2.JobRef(job_id=job), trainer_pb2.JobStatus)
-        raise
-    finally:
-        sub.undeclare()
-    return st
-
-
 @bus_command
 def train(
     demos: Annotated[list[str], typer.Argument(help="demo names (one primitive each)")],
@@ -84,6 +52,7 @@ def train(
 ) -> None:
     """Train an RNNPB on demos from the recorder (through the trainer service)."""
     from palro.v1 import trainer_pb2
+    from palro_svc.trainer_client import start_training
 
     overrides = {}
     for item in set_ or []:

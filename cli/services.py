@@ -54,21 +54,40 @@ def sim(
 def demo(
     *,
     out: Annotated[str, typer.Option("--out", help="report folder")] = "demo-report",
+    iterations: Annotated[int, typer.Option(help="training iterations (0: the preset's default)")] = 0,
+    seconds_per_demo: Annotated[float, typer.Option(help="record only this many s of each choreography (0: all)")] = 0.0,
+    no_gif: Annotated[bool, typer.Option("--no-gif", help="skip the animated GIF")] = False,
     bus: busmod.BusConfig,
 ) -> None:
-    """The main job end to end: start a local stack (or join one with --connect) and write a report."""
+    """The main job: record, train, generate and play the paper's Experiment I; write a report."""
     import signal
     from pathlib import Path
 
+    from rich.markdown import Markdown
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
     from cli.common import console
     from palro_svc import demo as demo_svc
-
-    setup_logging("demo")
 
     def _term(signum, frame):
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, _term)
-    report = demo_svc.run(demo_svc.DemoConfig(out=Path(out), connect=bus.connect or None, robot=bus.robot))
-    console.print((report / "summary.md").read_text())
+    cfg = demo_svc.DemoConfig(out=Path(out), connect=bus.connect or None, robot=bus.robot, iterations=iterations,
+                              seconds_per_demo=seconds_per_demo, gif=not no_gif)
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+                  TextColumn("{task.fields[rmse]}"), TimeRemainingColumn(), console=console,
+                  transient=True) as progress:
+        task = None
+
+        def on_train(st):
+            nonlocal task
+            if task is None:
+                task = progress.add_task("training RNNPB", total=st.iterations or None, rmse="")
+            progress.update(task, completed=st.iteration, total=st.iterations or None,
+                            rmse=f"rmse {st.rmse:.4f}" if st.rmse else "")
+
+        report = demo_svc.run(cfg, say=lambda line: progress.console.print(f"[green]✓[/] {line}"),
+                              on_train_progress=on_train)
+    console.print(Markdown((report / "summary.md").read_text()))
     console.print(f"report in {report}/")

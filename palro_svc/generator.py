@@ -115,6 +115,7 @@ class GeneratorService:
         self._status_pub = bus.publisher(session, self.keys.generator("status"), generator_pb2.GeneratorStatus,
                                          bus.STATUS)
         self._filter: SafetyFilter | None = None
+        self._segment_changed = False
 
     # -- requests ----------------------------------------------------------
     def handle_play(self, req: generator_pb2.PlayRequest) -> generator_pb2.PlayReply:
@@ -202,7 +203,7 @@ class GeneratorService:
             now = self._now
             play, seg = now.play, now.segment
             st = generator_pb2.GeneratorStatus(
-                state="idle" if play is None else ("transition" if seg and seg.label == "transition" else "playing"),
+                state="idle" if play is None else ("playing" if seg and seg.label != "transition" else "transition"),
                 queued=len(self._queue), targets_sent=self.sent, last_finished_id=self.last_finished,
                 last_stopped_id=self.last_stopped, stream_rate_hz=self._measured_rate(),
             )
@@ -271,6 +272,10 @@ class GeneratorService:
                 self._wake.clear()
                 continue
             pose = self._advance()
+            if self._segment_changed:
+                # Followers (act --compare) time the primitives by these.
+                self._segment_changed = False
+                self._status_pub.put(self.status())
             if pose is not None:
                 self._filter.set_goal(pose)
                 self.robot.send_target(self._filter.step(period))
@@ -314,6 +319,7 @@ class GeneratorService:
                     follow_on = self._queue.popleft() if self._queue else None
                     break
                 now.segment, now.i = now.segments.popleft(), 0
+                self._segment_changed = True
             else:
                 pose = now.segment.poses[now.i]
                 now.i += 1

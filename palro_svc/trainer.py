@@ -62,7 +62,6 @@ class TrainerConfig:
     robot: str = "r1"           # default robot whose recorder holds the demos
     checkpoint_s: float = 2.0   # at most this much progress is lost on a crash
     progress_hz: float = 5.0
-    default_iterations: int = 1500
 
 
 # ---------------------------------------------------------------------------
@@ -230,7 +229,7 @@ class TrainerService:
             raise BadRequest("a demo is named twice")
         if req.primitive_names and len(req.primitive_names) != len(req.demos):
             raise BadRequest("give one primitive name per demo, or none")
-        iterations = req.iterations or self.config.default_iterations
+        iterations = req.iterations or config_from_preset(preset).max_iters
         if not 1 <= iterations <= MAX_ITERATIONS:
             raise BadRequest(f"iterations must be within 1..{MAX_ITERATIONS}")
         device = req.device or "cpu"

@@ -1,16 +1,17 @@
 """The PyBullet emulator behind the generic `RobotBackend` interface.
 
-This is the only module that imports PyBullet. Every call names its physics
-client (`physicsClientId`), so several emulated robots can live in one
-process, and the control and safety logic stays plain numpy elsewhere.
+With `sim.replay` (which borrows its ground, URDF loading and camera from
+here) this is the only code that imports PyBullet. Every call names its
+physics client (`physicsClientId`), so several emulated robots can live in
+one process, and the control and safety logic stays plain numpy elsewhere.
 
 Control: the servos are PyBullet's constraint-based POSITION_CONTROL motors,
 bounded by the URDF effort, so a joint that is asked for more than its servo
 can give simply lags (as a real servo does) instead of exploding. Teach mode
-turns the servos of the teach joints into weak velocity-0 motors, i.e. static
-friction, that gravity and a hand can overcome, while the other joints stay
-position-controlled (a free-standing robot keeps standing on its legs);
-`set_guide` plays the hand.
+turns the servos of the teach joints into weak velocity-0 motors, i.e. gear
+friction and drag, that gravity and a hand can overcome, while the other
+joints stay position-controlled (a free-standing robot keeps standing on its
+legs); `set_guide` plays the hand.
 """
 
 from __future__ import annotations

@@ -132,6 +132,13 @@ def render_still(
     return out
 
 
+def standing_height(model: RobotModel) -> float:
+    """The torso centre's height above the floor, m, at which the lowest
+    point of the robot in HOME is on the floor: the default `base_height`."""
+    with _Stage(model, None) as stage:
+        return stage.base_height
+
+
 # -- sampling -------------------------------------------------------------------
 
 def frame_times(times_s: np.ndarray, fps: float, n_samples: int | None = None) -> np.ndarray:
@@ -179,6 +186,7 @@ class _Stage:
             self._joints = joint_indices(self._cid, self._body, model.names)
             z = self._standing_height(model.home) if base_height is None else float(base_height)
             p.resetBasePositionAndOrientation(self._body, [0, 0, z], [0, 0, 0, 1], physicsClientId=self._cid)
+            self.base_height = z
         except BaseException:
             p.disconnect(physicsClientId=self._cid)
             raise
