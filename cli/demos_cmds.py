@@ -58,7 +58,10 @@ def list_(
             d["samples"], d["created_ns"] = m.samples, m.created_ns  # numbers, not strings
             print(json.dumps(d))
         return
-    table = Table("name", "samples", "s", "Hz", "N", "method", "created", "flags", "tags")
+    table = Table()
+    table.add_column("name", no_wrap=True)  # a name is what the user types next: never cut it
+    for col in ("samples", "s", "Hz", "N", "method", "created", "flags", "tags"):
+        table.add_column(col)
     for m in metas:
         table.add_row(m.name, str(m.samples), f"{m.duration_s:.2f}", f"{m.rate_hz:.1f}", str(len(m.joint_names)),
                       _method(m), _created(m), f"[yellow]{_flags(m)}[/]", ", ".join(m.tags))

@@ -93,7 +93,11 @@ def models_list(*, bus: busmod.BusConfig) -> None:
     with busmod.open_session(bus) as session:
         models = list_models(session)
     table = Table()
-    for col in ("model", "preset", "optimizer", "primitives", "joints", "iterations", "rmse", "created"):
+    table.add_column("model", no_wrap=True)
+    for col in ("preset", "optimizer"):
+        table.add_column(col)
+    table.add_column("primitives", overflow="fold")
+    for col in ("joints", "iterations", "rmse", "created"):
         table.add_column(col)
     for m in models:
         table.add_row(m.model_id, m.preset, m.optimizer, ", ".join(p.name for p in m.primitives),
@@ -116,8 +120,11 @@ def models_show(model: Annotated[str, typer.Argument(help="model id or latest")]
     console.print(f"joints: {', '.join(m.joint_names)}")
     console.print(f"demos fingerprint {m.demo_fingerprint[:16]}…, robot {m.robot}")
     table = Table()
-    for col in ("#", "primitive", "PB", "steps", "train rmse", "demo"):
-        table.add_column(col)
+    table.add_column("#")
+    table.add_column("primitive", no_wrap=True)
+    for col in ("PB", "steps", "train rmse"):
+        table.add_column(col, no_wrap=True)
+    table.add_column("demo", overflow="fold")
     for i, p in enumerate(m.primitives, 1):
         table.add_row(str(i), p.name, "(" + ", ".join(f"{v:.3f}" for v in p.pb) + ")", str(p.steps),
                       f"{p.train_rmse:.4f}", p.demo)

@@ -31,6 +31,8 @@ def sim(
     watchdog: Annotated[float, typer.Option(help="follow mode holds after this many s without targets")] = 0.25,
     initial_mode: Annotated[str, typer.Option("--initial-mode", help="hold, follow or teach")] = "hold",
     duration: Annotated[float, typer.Option(help="stop after this many simulated s (0 = never)")] = 0.0,
+    teach_joints: Annotated[str, typer.Option(help="joints made compliant in teach mode, comma separated "
+                                              "(default: all with --fixed-base, else head and arms)")] = "",
     bus: busmod.BusConfig,
 ) -> None:
     """Run the PyBullet emulator of the 20-joint humanoid on the bus."""
@@ -47,7 +49,14 @@ def sim(
         state_rate_hz=state_hz, speed=speed, watchdog_s=watchdog,
         initial_mode=initial_mode, duration_s=duration, service="sim",
     )
-    sim_service.run(bus, sim_service.SimConfig(physics_hz, fixed_base, gui, node), stop)
+    joints = [j.strip() for j in teach_joints.split(",") if j.strip()] or None
+    if joints:
+        from palro_svc.robot import JOINT_NAMES
+
+        unknown = [j for j in joints if j not in JOINT_NAMES]
+        if unknown:
+            raise BadRequest(f"unknown joint(s) in --teach-joints: {', '.join(unknown)}")
+    sim_service.run(bus, sim_service.SimConfig(physics_hz, fixed_base, gui, node, joints), stop)
 
 
 @bus_command

@@ -160,7 +160,9 @@ class GeneratorService:
                     self.last_stopped = self._now.play.play_id
                 self._stop_now = True
                 self._queue.clear()
-            ahead = len(self._queue) + (1 if req.queue and self._now.play is not None else 0)
+            # Motions that will play before this one (a play being stopped is not one).
+            playing = self._now.play is not None and not self._stop_now
+            ahead = len(self._queue) + (1 if playing else 0)
             self._queue.append(play)
         self._wake.set()
         log.info("play %d: %s (r=%g, model %s)", play.play_id, ", ".join(p.name for p in pieces), r, model.model_id)
@@ -259,9 +261,11 @@ class GeneratorService:
                     log.info("play %d stopped", self._now.play.play_id)
                     self._now = _Now()
                 starting = self._now.play is None and bool(self._queue)
-                play = self._queue.popleft() if starting else None
+                if starting:
+                    play = self._queue.popleft()
+                    self._now = _Now(play=play)  # current from now on, for queue counts
             if starting:
-                self._start(play)
+                self._start(play, streaming=False)
                 tick, t0 = 0, time.monotonic()  # a fresh schedule: no burst of catch-up
             if self._now.play is None:
                 now = time.monotonic()
@@ -290,14 +294,16 @@ class GeneratorService:
             elif delay < -0.1:  # badly late (machine stalled): re-anchor instead of bursting
                 tick, t0 = 0, time.monotonic()
 
-    def _start(self, play: Play) -> None:
-        streaming = self._now.play is not None
+    def _start(self, play: Play, streaming: bool) -> None:
+        """Plan `play` from the last target (`streaming`) or the measured pose."""
         try:
             self.robot.mode("follow")
             base = self._filter.command.copy() if streaming else np.array(self.robot.wait_state().position)
         except PalroError as exc:
             log.error("play %d cannot start: %s", play.play_id, exc)
-            self.last_stopped = play.play_id
+            with self._lock:
+                self.last_stopped = play.play_id
+                self._now = _Now()
             return
         if not streaming:
             self._filter.reset(base)
@@ -317,6 +323,8 @@ class GeneratorService:
                     self.last_finished = finished.play_id
                     self._now = _Now()
                     follow_on = self._queue.popleft() if self._queue else None
+                    if follow_on is not None:
+                        self._now = _Now(play=follow_on)
                     break
                 now.segment, now.i = now.segments.popleft(), 0
                 self._segment_changed = True
@@ -328,8 +336,7 @@ class GeneratorService:
         log.info("play %d finished", finished.play_id)
         if follow_on is not None:
             # Carry on from where this play ended: the filter still holds it.
-            self._now = _Now(play=finished)  # marks "streaming" for _start
-            self._start(follow_on)
+            self._start(follow_on, streaming=True)
             return self._advance() if self._now.play is not None else None
         try:
             self.robot.mode("hold")

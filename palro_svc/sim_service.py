@@ -19,6 +19,9 @@ class SimConfig:
     fixed_base: bool = False
     gui: bool = False
     node: robot_node.NodeConfig = None  # type: ignore[assignment]
+    # Joints made compliant in teach mode (None: all when the base is fixed,
+    # else the head and arms, so the free-standing robot keeps standing).
+    teach_joints: list[str] | None = None
 
     def __post_init__(self):
         if self.node is None:
@@ -37,6 +40,7 @@ def run(bus_config: bus.BusConfig, config: SimConfig, stop: threading.Event) -> 
         physics_hz=config.physics_hz,
         fixed_base=config.fixed_base,
         gui=config.gui,
+        teach_joints=config.teach_joints,
     )
     try:
         robot_node.run(backend, bus_config, config.node, stop)

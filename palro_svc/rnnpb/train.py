@@ -259,6 +259,10 @@ class Trainer:
         S = self.X.shape[1] - 1
         return torch.full((S,), self.teacher_ratio(it), dtype=self.dtype, device=self.device)
 
+    def train_steps(self, it: int) -> int:
+        """Prediction steps trained at iteration it (a prefix of the padded batch)."""
+        return self.X.shape[1] - 1
+
     def lr(self, it: int) -> float:
         c = self.cfg
         q = min(1.0, it / c.max_iters)
@@ -267,13 +271,15 @@ class Trainer:
     # -- one iteration --------------------------------------------------------
     def step(self) -> tuple[int, float]:
         """One BPTT iteration over all primitives; returns (iteration, rmse before the update)."""
-        c, S = self.cfg, self.X.shape[1] - 1
-        r = self.teacher_ratios(self.iteration)
+        c, S = self.cfg, self.train_steps(self.iteration)
+        r = self.teacher_ratios(self.iteration)[:S]
+        X, mask = self.X[:, : S + 1], self.mask[:, :S]
+        u = self.u if self.u.shape[1] == 1 else self.u[:, :S]
         noise = None
         if c.input_noise > 0:
-            noise = (torch.randn(self.X[:, :S].shape, generator=self.gen, dtype=self.dtype) * c.input_noise).to(self.device)
-        L, sse_k, grads, g_u = bptt(self.model, self.X, self.mask, self.u, r, noise)
-        n_valid = self.mask.sum()
+            noise = (torch.randn(X[:, :S].shape, generator=self.gen, dtype=self.dtype) * c.input_noise).to(self.device)
+        L, sse_k, grads, g_u = bptt(self.model, X, mask, u, r, noise)
+        n_valid = mask.sum()
         rmse = math.sqrt(float(sse_k.sum() / (n_valid * c.n_in)))
         if not math.isfinite(rmse):
             raise RNNPBError(f"training diverged at iteration {self.iteration} (rmse {rmse})")
@@ -293,8 +299,12 @@ class Trainer:
                     gr["lr"] = self.lr(self.iteration)
                 self.opt.step()
             # eq.(5) with δ^bp = -∂(E_k/S_k)/∂u = -(n_valid/S_k)·∂L/∂u
-            scale = (n_valid / self.mask.sum(1))[:, None, None]  # (K,1,1)
-            self.u, self.du = pb_delta_update(self.u, -g_u * scale, self.du, self.mask, c)
+            scale = (n_valid / mask.sum(1))[:, None, None]  # (K,1,1)
+            if u.shape[1] == self.u.shape[1]:
+                self.u, self.du = pb_delta_update(self.u, -g_u * scale, self.du, mask, c)
+            else:  # a time-varying PB trained on a prefix: update that prefix only
+                un, dun = pb_delta_update(u, -g_u * scale, self.du[:, :S], mask, c)
+                self.u, self.du = torch.cat([un, self.u[:, S:]], 1), torch.cat([dun, self.du[:, S:]], 1)
         self.iteration += 1
         self.curve.append((self.iteration, rmse))
         return self.iteration, rmse
