@@ -1,6 +1,10 @@
-# The palro stack on one host: a router and a service per process, each the
-# same `palro ...` command the process-level tests run. Every service joins
-# the bus as a client of the router; nothing else is shared between them.
+# The palro stack on one host: a router and one container per service, each
+# running the same `palro ...` command the process-level tests run. Every
+# service joins the bus as a client of the router; nothing else is shared
+# between them (each store is its service's own volume).
+#
+#   docker compose up -d        # the stack
+#   docker compose run --rm cli demo --connect tcp/router:7447 --out /data/report
 version: "3.8"
 
 x-palro: &palro
@@ -11,6 +15,7 @@ x-palro: &palro
     PALRO_CONNECT: tcp/router:7447
     PALRO_MODE: client
     PALRO_ROBOT: r1
+    PALRO_DATA: /data
   depends_on:
     - router
 
@@ -26,3 +31,33 @@ services:
   sim:
     <<: *palro
     command: ["sim"]
+
+  recorder:
+    <<: *palro
+    command: ["recorder"]
+    volumes:
+      - demos:/data
+
+  trainer:
+    <<: *palro
+    command: ["trainer"]
+    volumes:
+      - models:/data
+
+  generator:
+    <<: *palro
+    command: ["generator", "--rate", "50"]
+
+  # A shell for one-off commands against the stack (not started by `up`).
+  cli:
+    <<: *palro
+    restart: "no"
+    profiles: ["cli"]
+    command: ["status", "--once"]
+    volumes:
+      - reports:/data
+
+volumes:
+  demos:
+  models:
+  reports:

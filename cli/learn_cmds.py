@@ -156,6 +156,7 @@ def recognize(
     live: Annotated[bool, typer.Option("--live", help="recognise what the robot is doing now")] = False,
     model: Annotated[str, typer.Option(help="model id or latest")] = "latest",
     window: Annotated[float, typer.Option(help="seconds of live motion to look at")] = 5.0,
+    count: Annotated[int, typer.Option(help="with --live: stop after this many recognitions (0: never)")] = 0,
     *,
     bus: busmod.BusConfig,
 ) -> None:
@@ -170,7 +171,9 @@ def recognize(
             from rich.live import Live
 
             with Live(console=console, refresh_per_second=4) as view:
-                for result in recognition.live(session, loaded, bus.robot, window):
+                for n, result in enumerate(recognition.live(session, loaded, bus.robot, window), 1):
                     view.update(recognition.render(result, loaded))
+                    if count and n >= count:
+                        break
         else:
             console.print(recognition.render(recognition.of_demo(session, loaded, bus.robot, demo), loaded))

@@ -77,6 +77,9 @@ class LocalStack:
                                 stdin=subprocess.DEVNULL, start_new_session=True)
         logf.close()
         self.procs.append((name, proc))
+        # A record of what was started, so anyone can check it all stopped.
+        with open(self.log_dir / "pids.txt", "a") as f:
+            f.write(f"{name} {proc.pid}\n")
         log.info("started %s (pid %d)", name, proc.pid)
         return proc
 

@@ -1,0 +1,48 @@
+"""`palro recognize` and `palro figures` through the bus, from separate processes."""
+
+import time
+
+import numpy as np
+import pytest
+
+from palro.v1 import generator_pb2
+from palro_svc import bus
+from palro_svc.keys import RobotKeys
+from tests.learn_helpers import put_choreo_demos, start_learning_stack, train
+
+EXP1 = ["exp1_a_turn_left_shake_hands", "exp1_d_raise_left_hand_pose"]
+
+
+@pytest.mark.timeout(300)
+def test_recognize_a_demo_and_the_live_robot_and_draw_figure_4(stack, tmp_path):
+    start_learning_stack(stack, "sim", "recorder", "trainer")
+    put_choreo_demos(stack, EXP1)
+    model_id = train(stack, EXP1, iterations=600)
+
+    for demo in EXP1:
+        r = stack.run("recognize", demo, timeout=120)
+        assert r.returncode == 0, r.stderr
+        assert f"recognised: {demo}" in r.stdout, r.stdout
+
+    out = tmp_path / "figs"
+    r = stack.run("figures", model_id, "--out", str(out), timeout=120)
+    assert r.returncode == 0, r.stderr
+    names = sorted(p.name for p in out.glob("*.png"))
+    assert "fig4a_learning_curve.png" in names and "fig4b_pb_values.png" in names
+    assert len([n for n in names if n.endswith("_r0.3.png")]) == 2
+    assert len([n for n in names if n.endswith("_r0.png")]) == 2
+
+    # Live: the robot performs the raised-hand primitive; the recogniser
+    # watching its joint states names it.
+    start_learning_stack(stack, "generator")
+    with bus.open_session(stack.bus_config()) as s:
+        bus.call(s, RobotKeys("r1").generator("play"),
+                 generator_pb2.PlayRequest(model_id=model_id, primitives=["exp1_d_raise_left_hand_pose"]),
+                 generator_pb2.PlayReply, 60)
+        time.sleep(1.0)  # past the transition to the primitive's start
+        r = stack.run("recognize", "--live", "--window", "4", "--count", "8", timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "recognised: exp1_d_raise_left_hand_pose" in r.stdout
+
+    r = stack.run("recognize", timeout=30)
+    assert r.returncode == 1 and "demo name, or --live" in r.stderr
