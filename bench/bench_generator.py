@@ -1,11 +1,12 @@
 """Generator target-stream benchmark (issue 5): jitter and loss at 50, 100, 1000 Hz.
 
-    python bench/bench_generator.py [--seconds 60] [--short-seconds 20]
+    python bench/bench_generator.py [--seconds 60] [--short-seconds 30]
 
 A private stack (router, emulator, recorder, trainer) gets the Experiment I
 choreographies as demos (tests.learn_helpers.put_choreo_demos, no real-time
 recording) and a small model (`palro train ... --iterations 300`). Then, per
-rate, side by side in the same run with the same emulator running:
+rate, two streams at the same time (so both see the same background load on
+a shared machine), the emulator running:
 
 - raw: a bare zenoh-python publisher in another process, same QoS as the
   joint targets (REAL_TIME, DROP, express), same payload size and the same
@@ -13,8 +14,8 @@ rate, side by side in the same run with the same emulator running:
 - palro: `palro generator --rate R` (restarted per rate) playing a sequence of
   primitives long enough for the window, stopped at its end.
 
-Both are seen by the same subscriber script, in another process
-(`python bench/bench_generator.py --subscriber ...`), which stamps arrivals
+Each is seen by its own instance of the same subscriber script, in another
+process (`python bench/bench_generator.py --subscriber ...`), which stamps arrivals
 with time.monotonic_ns() and keeps the sequence numbers. Jitter is
 |inter-arrival − period|; loss is gaps in the sequence numbers, and for the
 generator also received vs its status `targets_sent`.
@@ -146,21 +147,13 @@ def finish_subscriber(p: subprocess.Popen) -> None:
     p.wait(30)
 
 
-def measure_raw(stack, rate: float, seconds: float, tmp: Path) -> dict:
-    out = tmp / f"raw_{rate:g}.npy"
-    sub = start_subscriber(stack, RAW_KEY, "raw", out)
-    pub = stack.python(SELF, "--raw-publisher", stack.endpoint, str(rate), str(seconds),
-                       stdout=subprocess.PIPE, text=True)
-    sent = int(pub.communicate(timeout=seconds + 60)[0].split()[-1])
-    time.sleep(0.3)
-    finish_subscriber(sub)
-    res = analyse(out, rate)
-    res["sent"] = sent
-    res["lost"] = sent - len(np.unique(np.load(out)[1]))
-    return res
+def measure_rate(stack, model_id: str, rate: float, seconds: float, tmp: Path) -> dict:
+    """The generator and the raw publisher at `rate`, at the same time, for `seconds`.
 
+    Run together so that both see the same background load (the machine is
+    shared); each has its own subscriber process."""
+    import os
 
-def measure_generator(stack, model_id: str, rate: float, seconds: float, tmp: Path) -> dict:
     from palro.v1 import generator_pb2
     from palro_svc import bus
     from palro_svc.keys import RobotKeys
@@ -168,39 +161,50 @@ def measure_generator(stack, model_id: str, rate: float, seconds: float, tmp: Pa
     keys = RobotKeys("r1")
     gen = stack.start("generator", "--rate", f"{rate:g}")
     wait_alive(stack, "generator")
-    out = tmp / f"gen_{rate:g}.npy"
+    out_gen, out_raw = tmp / f"gen_{rate:g}.npy", tmp / f"raw_{rate:g}.npy"
+    load_before = os.getloadavg()[0]
     with bus.open_session(stack.bus_config()) as s:
-        # Enough primitives for the window (each ~7 s plus a short transition).
+        def state():
+            return bus.call(s, keys.generator("state"), generator_pb2.StopRequest(), generator_pb2.GeneratorStatus)
+
+        # Enough primitives for the window (each 6-7 s plus a short transition).
         n = math.ceil((seconds + 10) / 6.0)
         prims = [str(1 + i % 4) for i in range(n)]
-        sub = start_subscriber(stack, keys.target, "joint", out)
-        before = bus.call(s, keys.generator("state"), generator_pb2.StopRequest(), generator_pb2.GeneratorStatus)
+        sub_gen = start_subscriber(stack, keys.target, "joint", out_gen)
+        sub_raw = start_subscriber(stack, RAW_KEY, "raw", out_raw)
+        before = state()
         rep = bus.call(s, keys.generator("play"), generator_pb2.PlayRequest(model_id=model_id, primitives=prims,
                        teacher_ratio=0.0, tag="bench"), generator_pb2.PlayReply, 60)
         assert rep.duration_s > seconds, (rep.duration_s, seconds)
         t_play = time.monotonic()
+        # The raw publisher waits 0.5 s after it connects: both streams start together.
+        pub = stack.python(SELF, "--raw-publisher", stack.endpoint, str(rate), str(seconds),
+                           stdout=subprocess.PIPE, text=True)
         rates = []
-        while time.monotonic() - t_play < seconds:
+        while time.monotonic() - t_play < seconds + 0.5:
             time.sleep(1.0)
-            st = bus.call(s, keys.generator("state"), generator_pb2.StopRequest(), generator_pb2.GeneratorStatus)
+            st = state()
             if st.stream_rate_hz:
                 rates.append(st.stream_rate_hz)
-        st = bus.call(s, keys.generator("stop"), generator_pb2.StopRequest(), generator_pb2.GeneratorStatus)
+        stopped = bus.call(s, keys.generator("stop"), generator_pb2.StopRequest(), generator_pb2.GeneratorStatus)
+        raw_sent = int(pub.communicate(timeout=seconds + 60)[0].split()[-1])
         time.sleep(0.5)
-        after = bus.call(s, keys.generator("state"), generator_pb2.StopRequest(), generator_pb2.GeneratorStatus)
-        finish_subscriber(sub)
+        after = state()
+        finish_subscriber(sub_gen)
+        finish_subscriber(sub_raw)
     gen.send_signal(2)
     try:
         gen.wait(10)
     except subprocess.TimeoutExpired:
         gen.kill()
-    res = analyse(out, rate)
-    sent = int(after.targets_sent - before.targets_sent)
-    res["sent"] = sent
-    res["lost"] = sent - (res["received"] - res["duplicates"])
-    res["status_rate_hz_median"] = float(np.median(rates)) if rates else 0.0
-    res["stopped_play"] = int(st.last_stopped_id)
-    return res
+    g, r = analyse(out_gen, rate), analyse(out_raw, rate)
+    g["sent"] = int(after.targets_sent - before.targets_sent)
+    g["lost"] = g["sent"] - (g["received"] - g["duplicates"])
+    g["status_rate_hz_median"] = float(np.median(rates)) if rates else 0.0
+    g["play_stopped"] = bool(stopped.last_stopped_id >= rep.play_id)
+    r["sent"] = raw_sent
+    r["lost"] = raw_sent - (r["received"] - r["duplicates"])
+    return {"generator": g, "raw": r, "loadavg_1min": [load_before, os.getloadavg()[0]]}
 
 
 def wait_alive(stack, *services: str, timeout: float = 60.0) -> None:
@@ -233,7 +237,7 @@ def main() -> None:
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=60.0, help="window at 1 kHz")
-    ap.add_argument("--short-seconds", type=float, default=20.0, help="window at 50 and 100 Hz")
+    ap.add_argument("--short-seconds", type=float, default=30.0, help="window at 50 and 100 Hz")
     ap.add_argument("--iterations", type=int, default=300)
     args = ap.parse_args()
     demos = sorted(p.stem for p in (Path(__file__).resolve().parent.parent / "choreo").glob("exp1_*.toml"))
@@ -254,11 +258,10 @@ def main() -> None:
         rows = {}
         for rate in (50.0, 100.0, 1000.0):
             seconds = args.seconds if rate >= 1000 else args.short_seconds
-            raw = measure_raw(stack, rate, seconds, tmp)
-            print(f"{rate:g} Hz raw: {json.dumps(raw['jitter_ms'])} lost {raw['lost']}", flush=True)
-            gen = measure_generator(stack, model_id, rate, seconds, tmp)
-            print(f"{rate:g} Hz generator: {json.dumps(gen['jitter_ms'])} lost {gen['lost']}", flush=True)
-            rows[f"{rate:g}"] = {"rate_hz": rate, "seconds": seconds, "raw": raw, "generator": gen}
+            m = measure_rate(stack, model_id, rate, seconds, tmp)
+            for name in ("raw", "generator"):
+                print(f"{rate:g} Hz {name}: {json.dumps(m[name]['jitter_ms'])} lost {m[name]['lost']}", flush=True)
+            rows[f"{rate:g}"] = {"rate_hz": rate, "seconds": seconds, **m}
     wall = time.monotonic() - t_start
 
     def ratio(a, b):
@@ -272,14 +275,19 @@ def main() -> None:
         "no_loss_1khz": r1k["generator"]["lost"] == 0 and r1k["generator"]["seq_missing"] == 0,
         "p99_jitter_100hz_le_2ms": r100["generator"]["jitter_ms"]["p99"] <= 2.0,
     }
-    data = {"model": model_id, "train_iterations": args.iterations, "train_s": train_s, "wall_s": wall,
+    import zenoh
+
+    queue = json.loads(zenoh.Config().get_json("transport/link/tx/queue"))
+    data = {"zenoh_tx_queue_defaults": queue, "model": model_id, "train_iterations": args.iterations, "train_s": train_s, "wall_s": wall,
             "rates": rows, "goals": goals}
     lines = [
         "# Generator target stream (issue 5)",
         "",
         "Subscriber in another process, arrivals stamped with `time.monotonic_ns()`; jitter = |inter-arrival − period|.",
         "raw = a bare zenoh-python publisher in another process, same QoS (REAL_TIME, DROP, express), "
-        "payload size and absolute sleep schedule as the generator's loop, same router and emulator running, same run.",
+        "payload size and absolute sleep schedule as the generator's loop, through the same router, "
+        "streaming at the same time as the generator (each stream has its own subscriber process), "
+        "the emulator running.",
         f"`palro generator --rate R` restarted per rate, playing a sequence of Experiment I primitives "
         f"(model {model_id}, {args.iterations} iterations), stopped at the end of the window. "
         f"{r1k['seconds']:g} s at 1 kHz, {r100['seconds']:g} s at 50 and 100 Hz. "
@@ -307,7 +315,15 @@ def main() -> None:
         f"| p99 jitter ≤ 2 ms at 100 Hz | {r100['generator']['jitter_ms']['p99']:.3f} ms "
         f"(raw {r100['raw']['jitter_ms']['p99']:.3f} ms) | {'yes' if goals['p99_jitter_100hz_le_2ms'] else 'NO'} |",
         "",
-        f"Wall time {wall:.0f} s (training {train_s:.0f} s).",
+        f"Loss context: the joint targets are published with CongestionControl.DROP, and zenoh's default tx "
+        f"queue holds {queue['size']['real_time']} batches at REAL_TIME priority (express: one message per batch) "
+        f"with wait_before_drop = {queue['congestion_control']['drop']['wait_before_drop']} µs, in the publisher's "
+        "session and again in the router: a process starved of CPU for a few periods drops samples by design, "
+        "the raw stream as well as the generator's.",
+        "",
+        f"1-min load average during the runs: "
+        + ", ".join(f"{k} Hz {v['loadavg_1min'][0]:.1f}→{v['loadavg_1min'][1]:.1f}" for k, v in rows.items())
+        + f" (2 cores). Wall time {wall:.0f} s (training {train_s:.0f} s).",
     ]
     write_results("generator", data, "\n".join(lines))
 

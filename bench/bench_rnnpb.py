@@ -10,6 +10,7 @@ joint limits; if those are missing, the synthetic stand-in of rnnpb.data.
 from __future__ import annotations
 
 import json
+import os
 import platform
 import sys
 import time
@@ -162,7 +163,8 @@ def bench_recognition(tm, names, demos, unknown, seed=123):
 def main():
     names, demos, sc, unknown, source = load_data()
     out = {"data": source, "primitives": {n: len(d) for n, d in zip(names, demos)}, "torch": torch.__version__,
-           "machine": f"{platform.machine()} {torch.get_num_threads()} thread(s)"}
+           "machine": f"{platform.machine()} {torch.get_num_threads()} thread(s)",
+           "load_avg_1min_at_start": os.getloadavg()[0]}  # timings scale with other load on the 2 cores
     print("data:", source)
     out["speed"] = bench_speed(names, demos)
     print("speed", out["speed"])
@@ -199,7 +201,8 @@ def main():
 
 def render_md(o) -> str:
     s, e = o["speed"], o["exp1_time_to_0.01"]
-    L = ["# RNNPB bench", "", f"Data: {o['data']}. Lengths: {o['primitives']}. torch {o['torch']}, {o['machine']}.", "",
+    L = ["# RNNPB bench", "", f"Data: {o['data']}. Lengths: {o['primitives']}. torch {o['torch']}, {o['machine']}, "
+         f"load average {o.get('load_avg_1min_at_start', float('nan')):.1f} at start (timings grow with it).", "",
          "## (1) Training iteration vs a per-step autograd loop (paper mode, same init, same run)", "",
          f"- reference: {s['reference_ms_per_iter']:.1f} ms/iter; ours: {s['ours_ms_per_iter']:.2f} ms/iter; "
          f"**speed-up {s['speedup']:.1f}×**",

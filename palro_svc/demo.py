@@ -8,8 +8,8 @@ only through the bus:
 2. trains the Experiment I preset on them (Table 1);
 3. generates each primitive at r = 0.3 and r = 0 (eq. (7)) and draws the
    Figure 4 PNGs;
-4. plays every primitive on the robot at r = 0.3 and at r = 0, recording
-   what the robot really did, then the dance 3-1-2-3-4 (Figure 5 (b));
+4. plays the dance 3-1-2-3-4 (Figure 5 (b)) and every primitive at r = 0.3
+   and at r = 0 on the robot, recording what the robot really did;
 5. writes a report folder: figures, an animated GIF of the dance, and a
    summary table (markdown, also printed).
 
@@ -30,6 +30,7 @@ import numpy as np
 
 from palro.v1 import generator_pb2, trainer_pb2
 from palro_svc import bus
+from palro_svc.errors import PalroError
 from palro_svc.launcher import LocalStack
 from palro_svc.robot_client import RobotClient
 from palro_svc.store_io import atomic_write_bytes, atomic_write_text
@@ -103,8 +104,6 @@ def _train(session, demos: list[str], config: DemoConfig, report: Report, on_pro
                                    iterations=config.iterations, seed=config.seed, name="demo")
     st = start_training(session, req, on_progress)
     if st.state != "done":
-        from palro_svc.errors import PalroError
-
         raise PalroError(f"training {st.job_id} {st.state}: {st.error}")
     report.say(f"trained {st.model_id}: RMSE {st.rmse:.4f} after {st.iteration} iterations in {st.elapsed_s:.1f} s")
     return st
@@ -125,7 +124,11 @@ def _act(session, config: DemoConfig, model, report: Report) -> None:
                    f"(max torso tilt {timeline.max_tilt:.3f} rad, {'upright' if timeline.upright_always else 'FELL'})")
 
 
-def _dance(session, config: DemoConfig, model, out: Path, report: Report) -> None:
+def _dance(session, config: DemoConfig, model, out: Path, report: Report):
+    """The dance at r = 0, recorded; returns the GIF renderer's process (or None)."""
+    import subprocess
+    import sys
+
     from palro_svc.act import play_and_compare
     from palro_svc.demos_client import DemosClient
 
@@ -139,13 +142,16 @@ def _dance(session, config: DemoConfig, model, out: Path, report: Report) -> Non
     demo = DemosClient(session, config.robot).get("demo-dance")
     robot_model = RobotClient(session, config.robot).model()
     _plot_dance(demo, robot_model, out / "fig5b_dance_angles.png")
-    if config.gif:
-        from sim.replay import render_animation
-
-        t0 = time.monotonic()
-        render_animation(robot_model, demo.positions, demo.times, out / "dance.gif")
-        report.say(f"wrote dance.gif ({(out / 'dance.gif').stat().st_size / 1e6:.1f} MB, "
-                   f"{time.monotonic() - t0:.1f} s to render)")
+    if not config.gif:
+        return None
+    # Rendering takes seconds of CPU: a process of its own, so the robot's
+    # next performances are timed (and measured) undisturbed.
+    take = out / "logs" / "dance-take.npz"
+    np.savez(take, positions=demo.positions, times=demo.times, urdf=robot_model.urdf,
+             names=np.array(robot_model.names))
+    log_file = open(out / "logs" / "replay.log", "wb")
+    return subprocess.Popen([sys.executable, "-m", "sim.replay", str(take), str(out / "dance.gif")],
+                            stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
 
 
 def _plot_dance(demo, robot_model, path: Path) -> None:
@@ -242,9 +248,18 @@ def run(config: DemoConfig, say: Callable[[str], None] = print, on_train_progres
                 row["var_r0"] = by_r[0.0].variance_kept
             model_figures(session, model, out, r=0.3, results=results)
             say("wrote the Figure 4 PNGs")
-            _act(session, config, model, report)
-            _dance(session, config, model, out, report)
-            atomic_write_bytes(out / "robot.png", robot.render(800, 600))
+            renderer = _dance(session, config, model, out, report)
+            try:
+                _act(session, config, model, report)
+                atomic_write_bytes(out / "robot.png", robot.render(800, 600))
+                if renderer is not None:
+                    if renderer.wait(120) != 0:
+                        raise PalroError(f"rendering the GIF failed (see {out}/logs/replay.log)")
+                    say(f"wrote dance.gif ({(out / 'dance.gif').stat().st_size / 1e6:.1f} MB)")
+            finally:
+                if renderer is not None and renderer.poll() is None:
+                    renderer.kill()
+                    renderer.wait()
     report.facts["wall_s"] = time.monotonic() - t_start
     md = summary_markdown(report, model)
     atomic_write_text(out / "summary.md", md)

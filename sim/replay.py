@@ -322,3 +322,30 @@ def _write_mp4(out: Path, frames: Iterator[np.ndarray], width: int, height: int,
             pass
         raise
     fsync_dir(out.parent)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """`python -m sim.replay TAKE.npz OUT.gif`: render in a process of its own.
+
+    TAKE.npz holds `positions` (T, N) rad, `times` (T,) s, and the robot's
+    `urdf` text and joint `names`; a caller that must keep its own timing
+    (the demo, while the robot performs) hands the rendering over this way.
+    """
+    import argparse
+
+    ap = argparse.ArgumentParser(description=main.__doc__.splitlines()[0])
+    ap.add_argument("take", type=Path)
+    ap.add_argument("out", type=Path)
+    ap.add_argument("--fps", type=float, default=10.0)
+    ap.add_argument("--width", type=int, default=480)
+    ap.add_argument("--height", type=int, default=360)
+    args = ap.parse_args(argv)
+    with np.load(args.take) as take:
+        model = RobotModel.from_urdf(str(take["urdf"]), "replay", order=[str(n) for n in take["names"]])
+        render_animation(model, take["positions"], take["times"], args.out, fps=args.fps,
+                         width=args.width, height=args.height)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from palro_svc.rnnpb.config import config_from_preset
+from palro_svc.rnnpb.config import CLOSED_LOOP_HOLD, config_from_preset
 from palro_svc.rnnpb.data import EXP2_JOINTS, PALRO_JOINTS, resample, standin_scaling, synthetic_demo
 from palro_svc.rnnpb.generate import generate, rollout_rmse, variance_kept
 from palro_svc.rnnpb.recognize import amplitude, recognize, time_warp
@@ -49,6 +49,22 @@ def test_closed_loop_training_beats_teacher_forcing_at_r0(reach_models):
     cl_r0 = np.mean([rollout_rmse(cl.model, cl.pb_vectors()[k], d, 0.0) for k, d in enumerate(ds)])
     tf_r0 = np.mean([rollout_rmse(tf.model, tf.pb_vectors()[k], d, 0.0) for k, d in enumerate(ds)])
     assert cl_r0 < 0.7 * tf_r0, (cl_r0, tf_r0)
+
+
+@pytest.mark.timeout(60)
+def test_closed_loop_does_not_collapse_on_an_oscillation():
+    """A hand shake (1.2 Hz, 12 steps per period) must keep oscillating at r = 0. Default
+    training damps it into a static pose (min per-joint variance kept ~0.4); the opt-in
+    CLOSED_LOOP_HOLD recipe keeps it (~1.0). Fails if r = 0 generation collapses."""
+    names = ["shake_hand"]
+    ds = demos(names)
+    tr = Trainer(config_from_preset("exp2", max_iters=1500, **CLOSED_LOOP_HOLD), ds, names)
+    tr.run()
+    pb, d = tr.pb_vectors()[0], ds[0]
+    r03, r0 = rollout_rmse(tr.model, pb, d, 0.3), rollout_rmse(tr.model, pb, d, 0.0)
+    vmin, vtot = variance_kept(generate(tr.model, pb, d[0], len(d)), d)
+    assert r0 <= 2 * r03 and r0 < 0.01, (r0, r03)
+    assert vmin >= 0.8 and vtot >= 0.8, (vmin, vtot)
 
 
 @pytest.fixture(scope="module")

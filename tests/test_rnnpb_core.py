@@ -54,9 +54,11 @@ def test_config_rejects_unknown_keys_and_wrong_types():
     assert (pf.optimizer, pf.closed_loop, pf.input_noise, pf.pb_step_clip) == ("paper", "none", 0.0, 0.0)
 
 
-def _tiny(tv=True, **kw):
+def _tiny(tv=True, norm=False, **kw):
     cfg = RNNPBConfig(n_in=3, n_hidden=6, n_pb=2, n_context=4, pb_time_varying=tv, **kw)
     m = RNNPB(cfg, torch.Generator().manual_seed(1))
+    if norm:  # a non-identity joint normalisation (io_norm="data") must not change the maths
+        m.set_io_norm(torch.tensor([0.3, -0.2, 0.5]), torch.tensor([0.5, 2.0, 0.1]))
     with torch.no_grad():  # non-zero biases and c0 so that their gradients are exercised
         for n in ("b_h", "b_o", "b_c", "c0"):
             getattr(m, n).normal_(generator=torch.Generator().manual_seed(2))
@@ -72,8 +74,9 @@ def _tiny(tv=True, **kw):
 @pytest.mark.timeout(20)
 @pytest.mark.parametrize("tv", [True, False])
 @pytest.mark.parametrize("ratio", ["teacher", "mixed", "closed"])
-def test_bptt_matches_autograd_of_independent_forward(tv, ratio):
-    m, X, mask, u, noise = _tiny(tv)
+@pytest.mark.parametrize("norm", [False, True])
+def test_bptt_matches_autograd_of_independent_forward(tv, ratio, norm):
+    m, X, mask, u, noise = _tiny(tv, norm)
     S = X.shape[1] - 1
     r = {"teacher": torch.ones(S), "mixed": torch.linspace(0, 1, S), "closed": torch.zeros(S)}[ratio].double()
     L, _, grads, g_u = bptt(m, X, mask, u, r, noise)
@@ -90,7 +93,7 @@ def test_bptt_matches_autograd_of_independent_forward(tv, ratio):
 
 @pytest.mark.timeout(20)
 def test_bptt_matches_finite_differences():
-    m, X, mask, u, noise = _tiny(True)
+    m, X, mask, u, noise = _tiny(True, norm=True)
     r = torch.full((X.shape[1] - 1,), 0.5, dtype=torch.float64)
     _, _, grads, g_u = bptt(m, X, mask, u, r, noise)
     rng = np.random.default_rng(0)

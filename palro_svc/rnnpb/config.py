@@ -47,10 +47,20 @@ class RNNPBConfig:
     grad_clip: float = 1.0  # max global norm of the weight gradient (adam mode)
     # closed-loop training (eq.(7) applied during training, see docs/rnnpb.md):
     closed_loop: str = "scheduled"  # "none" (teacher forcing, paper) | "scheduled"
+    # scheduled r (piecewise linear in the iteration, fractions of max_iters):
+    #   r_train_start -> r_train_hold over [0, cl_ramp_frac], held until cl_anneal_start,
+    #   -> r_train_end over [cl_anneal_start, cl_anneal_end], then r_train_end to the end.
     r_train_start: float = 1.0  # teacher ratio r at iteration 0
-    r_train_end: float = 0.0  # teacher ratio r reached at cl_ramp_frac·max_iters
-    cl_ramp_frac: float = 0.15  # fraction of max_iters over which r goes start -> end
+    # default: straight to closed loop over the first 15 %; a plateau r_train_hold > 0 (tried: 0.2,
+    # annealed 0.4 -> 0.85) fits r = 0.3 far better but loses it again in the anneal (docs/rnnpb.md)
+    r_train_hold: float = 0.0  # partly teacher-forced plateau (0 = none)
+    r_train_end: float = 0.0  # closed loop, as generation at r = 0
+    cl_ramp_frac: float = 0.15
+    cl_anneal_start: float = 0.15
+    cl_anneal_end: float = 0.15
     input_noise: float = 0.01  # std of Gaussian noise added to the input after eq.(7) (scaled units)
+    io_norm: str = "none"  # "none" (paper) | "data": fixed per-joint mean/std normalisation of input and output
+    io_norm_floor: float = 0.02  # smallest std used by io_norm (scaled units): still joints are not blown up
     max_iters: int = 4000  # training length (also sets the r / lr schedules)
     target_rmse: float = 0.0  # Trainer.run stops when rmse <= target (0 = never early)
     init_scale: float = 1.0  # weights ~ U(±init_scale/sqrt(fan_in))
@@ -72,7 +82,12 @@ class RNNPBConfig:
             (self.pb_momentum in ("iteration", "time"), "pb_momentum must be 'iteration' or 'time'"),
             (self.optimizer in ("paper", "adam"), "optimizer must be 'paper' or 'adam'"),
             (self.closed_loop in ("none", "scheduled"), "closed_loop must be 'none' or 'scheduled'"),
-            (0.0 <= self.r_train_end <= 1.0 and 0.0 <= self.r_train_start <= 1.0, "teacher ratios must be in [0, 1]"),
+            (all(0.0 <= v <= 1.0 for v in (self.r_train_start, self.r_train_hold, self.r_train_end)),
+             "teacher ratios must be in [0, 1]"),
+            (0.0 <= self.cl_ramp_frac <= self.cl_anneal_start <= self.cl_anneal_end <= 1.0,
+             "need 0 <= cl_ramp_frac <= cl_anneal_start <= cl_anneal_end <= 1"),
+            (self.io_norm in ("none", "data"), "io_norm must be 'none' or 'data'"),
+            (self.io_norm_floor > 0, "io_norm_floor must be > 0"),
             (self.dtype in ("float32", "float64"), "dtype must be 'float32' or 'float64'"),
             (self.max_iters > 0, "max_iters must be > 0"),
         ]
@@ -91,7 +106,15 @@ PRESETS: dict[str, dict] = {
 
 # What "paper-faithful" means for the fields the paper leaves open: plain
 # gradient descent, teacher forcing, no noise, a PB per time step, eq.(5) unclipped.
-PAPER_FAITHFUL = dict(optimizer="paper", closed_loop="none", input_noise=0.0, pb_step_clip=0.0, pb_time_varying=True)
+PAPER_FAITHFUL = dict(optimizer="paper", closed_loop="none", input_noise=0.0, pb_step_clip=0.0, pb_time_varying=True,
+                      io_norm="none")
+
+
+# Opt-in closed-loop recipe (docs/rnnpb.md): fixed per-joint normalisation, then a partly
+# teacher-forced plateau r = 0.2 annealed to closed loop. Fixes the r = 0 collapse on a small
+# oscillating case (tests/test_rnnpb_behaviour.py) but, at 5000 iterations, not yet on Exp I's four.
+CLOSED_LOOP_HOLD = dict(io_norm="data", r_train_hold=0.2, cl_ramp_frac=0.05, cl_anneal_start=0.4, cl_anneal_end=0.85,
+                        input_noise=0.0)
 
 
 def _check_type(name: str, value, typ) -> object:

@@ -23,6 +23,9 @@ from torch import nn
 from palro_svc.rnnpb.config import RNNPBConfig
 
 PARAM_NAMES = ("v_i", "v_pb", "v_c", "b_h", "w_o", "b_o", "w_c", "b_c", "c0")
+# Fixed (not learned) per-joint input/output normalisation, see `step`: identity (0, 1) unless
+# the trainer sets it from the training data (cfg.io_norm = "data").
+NORM_NAMES = ("x_mean", "x_scale")
 
 
 def sig(z: torch.Tensor, alpha: float) -> torch.Tensor:
@@ -55,6 +58,16 @@ class RNNPB(nn.Module):
                 p.requires_grad_(False)
         if not cfg.learn_c0:
             self.c0.requires_grad_(False)
+        self.register_buffer("x_mean", torch.zeros(N, dtype=dt))
+        self.register_buffer("x_scale", torch.ones(N, dtype=dt))
+
+    @torch.no_grad()
+    def set_io_norm(self, mean, scale) -> None:
+        """Set the fixed joint normalisation: the hidden layer sees (x - mean)/scale and the
+        output layer predicts (y - mean)/scale. A reparameterisation of eqs.(2)-(3), not a new
+        function: v_i/scale and w_o·scale (and the biases) are the paper's weights."""
+        self.x_mean.copy_(torch.as_tensor(mean, dtype=self.x_mean.dtype))
+        self.x_scale.copy_(torch.as_tensor(scale, dtype=self.x_scale.dtype))
 
     def initial_context(self, K: int) -> torch.Tensor:
         """(K, M) context output fed into step 0."""
@@ -71,9 +84,10 @@ class RNNPB(nn.Module):
         context f(z_c), eq.(4).
         """
         a = self.cfg.alpha
-        z_h = x @ self.v_i + pb @ self.v_pb + c @ self.v_c + self.b_h  # eq.(2)  (K,H)
+        xn = (x - self.x_mean) / self.x_scale  # fixed normalisation (identity by default)
+        z_h = xn @ self.v_i + pb @ self.v_pb + c @ self.v_c + self.b_h  # eq.(2)  (K,H)
         u_h = sig(z_h, a)
-        y = u_h @ self.w_o + self.b_o  # eq.(3), linear output  (K,N)
+        y = (u_h @ self.w_o + self.b_o) * self.x_scale + self.x_mean  # eq.(3), linear output  (K,N)
         c_next = sig(u_h @ self.w_c + self.b_c, a)  # eq.(4)  (K,M)
         return y, c_next
 

@@ -6,7 +6,8 @@ malicious blob could execute. Layout (FORMAT_VERSION 1):
 
   format "palro-rnnpb", version 1
   config       dict of RNNPBConfig fields (rebuilds the exact network)
-  weights      {name: tensor} RNNPB parameters
+  weights      {name: tensor} RNNPB parameters + x_mean, x_scale (fixed joint
+               normalisation; absent in older blobs = identity)
   names        [str] primitive names, K
   pb           (K,P) PB vector per primitive (PB output, mean over its steps)
   start_poses  (K,N) scaled first frame of each demo (default start for generation)
@@ -26,7 +27,7 @@ import torch
 from palro_svc.rnnpb.config import RNNPBConfig, make_config
 from palro_svc.rnnpb.data import JointScaling
 from palro_svc.rnnpb.errors import RNNPBError
-from palro_svc.rnnpb.model import PARAM_NAMES, RNNPB
+from palro_svc.rnnpb.model import NORM_NAMES, PARAM_NAMES, RNNPB
 
 FORMAT = "palro-rnnpb"
 FORMAT_VERSION = 1
@@ -52,7 +53,7 @@ class TrainedRNNPB:
         blob = {
             "format": FORMAT, "version": FORMAT_VERSION,
             "config": dataclasses.asdict(self.cfg),
-            "weights": {n: getattr(self.model, n).detach().cpu().clone() for n in PARAM_NAMES},
+            "weights": {n: getattr(self.model, n).detach().cpu().clone() for n in PARAM_NAMES + NORM_NAMES},
             "names": list(self.names),
             "pb": self.pb.detach().cpu().clone(),
             "start_poses": self.start_poses.detach().cpu().clone(),
@@ -77,7 +78,7 @@ class TrainedRNNPB:
         cfg = make_config(blob["config"])
         model = RNNPB(cfg)
         with torch.no_grad():
-            for n in PARAM_NAMES:
+            for n in PARAM_NAMES + tuple(m for m in NORM_NAMES if m in blob["weights"]):  # no norm: identity
                 w = blob["weights"][n]
                 if w.shape != getattr(model, n).shape:
                     raise RNNPBError(f"weight {n} has shape {tuple(w.shape)}, config wants {tuple(getattr(model, n).shape)}")

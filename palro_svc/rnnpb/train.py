@@ -56,13 +56,19 @@ def bptt(model: RNNPB, X: torch.Tensor, mask: torch.Tensor, u: torch.Tensor, r: 
     K, T, N = X.shape
     S = T - 1
     p = {n: getattr(model, n).detach() for n in PARAM_NAMES}
+    # fold the fixed joint normalisation (model.step) into effective weights: the loops below
+    # then run eqs.(2)-(4) in scaled units unchanged; the weight gradients are mapped back at the end
+    mu, sd = model.x_mean, model.x_scale
+    v_i, w_o, b_o = p["v_i"], p["w_o"], p["b_o"]
+    p["v_i"], p["w_o"], p["b_o"] = v_i / sd[:, None], w_o * sd, b_o * sd + mu
+    h_shift = (mu / sd) @ v_i  # (H,) the input mean's share of eq.(2)
     Xt = X.transpose(0, 1)  # (T,K,N)
     teach = Xt[:S]  # (S,K,N)
     nz = None if noise is None else noise.transpose(0, 1)  # (S,K,N) added to the whole input
     D = Xt[1:]  # (S,K,N) targets: the next frame
     m = mask.T.contiguous()  # (S,K)
     pbo = torch.sigmoid(apb * u).transpose(0, 1)  # (S|1,K,P) PB output
-    Zpb = pbo @ p["v_pb"] + p["b_h"]  # (S|1,K,H)
+    Zpb = pbo @ p["v_pb"] + (p["b_h"] - h_shift)  # (S|1,K,H)
     c_init = torch.sigmoid(a * p["c0"]).expand(K, -1)  # (K,M)
     teacher_forced = bool(torch.all(r[1:] == 1.0))
 
@@ -148,12 +154,12 @@ def bptt(model: RNNPB, X: torch.Tensor, mask: torch.Tensor, u: torch.Tensor, r: 
         f = lambda A: A.reshape(S * K, -1)  # noqa: E731  flatten (t,k) into one matmul dimension
         gz = f(dZh)
         grads = {
-            "v_i": f(Xin).T @ gz,
+            "v_i": f((Xin - mu) / sd).T @ gz,
             "v_c": f(Cin).T @ gz,
             "v_pb": f(pbo.expand(S, K, -1)).T @ gz,
             "b_h": gz.sum(0),
-            "w_o": f(Hs).T @ f(dYt),
-            "b_o": f(dYt).sum(0),
+            "w_o": (f(Hs).T @ f(dYt)) * sd,
+            "b_o": f(dYt).sum(0) * sd,
             "w_c": f(Hs).T @ f(dZc),
             "b_c": f(dZc).sum(0),
             "c0": (dc * a * c_init * (1 - c_init)).sum(0),
@@ -236,6 +242,9 @@ class Trainer:
         self.mask = step_mask(self.lengths, T - 1).to(self.dtype)  # (K,S)
         self.gen = torch.Generator().manual_seed(cfg.seed)  # CPU generator: same numbers on any device
         self.model = RNNPB(cfg, generator=self.gen).to(self.device)
+        if cfg.io_norm == "data":  # per-joint mean / std over all real frames (see docs/rnnpb.md)
+            valid = torch.cat([self.X[k, : int(n)] for k, n in enumerate(self.lengths)])
+            self.model.set_io_norm(valid.mean(0), valid.std(0, unbiased=False).clamp(min=cfg.io_norm_floor))
         S_u = T - 1 if cfg.pb_time_varying else 1
         self.u = (torch.randn(K, 1, cfg.n_pb, generator=self.gen, dtype=self.dtype) * cfg.pb_init_std
                   ).expand(K, S_u, cfg.n_pb).clone().to(self.device)  # (K,S|1,P), constant over t at start
@@ -251,8 +260,15 @@ class Trainer:
         c = self.cfg
         if c.closed_loop == "none":
             return 1.0
-        ramp = max(1.0, c.cl_ramp_frac * c.max_iters)
-        return c.r_train_start + (c.r_train_end - c.r_train_start) * min(1.0, it / ramp)
+        q = it / c.max_iters
+        if q < c.cl_ramp_frac:
+            return c.r_train_start + (c.r_train_hold - c.r_train_start) * q / c.cl_ramp_frac
+        if q < c.cl_anneal_start:
+            return c.r_train_hold
+        if q < c.cl_anneal_end:
+            return c.r_train_hold + (c.r_train_end - c.r_train_hold) * (q - c.cl_anneal_start) / (
+                c.cl_anneal_end - c.cl_anneal_start)
+        return c.r_train_end
 
     def teacher_ratios(self, it: int) -> torch.Tensor:
         """(S,) teacher ratio of eq.(7) for each step of iteration it."""

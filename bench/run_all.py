@@ -1,0 +1,19 @@
+"""Run every benchmark in bench/ (each writes bench/results/NAME.{json,md}),
+then copy the tables into the README's Benchmarks section."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+BENCHES = ["bench_robot.py", "bench_rnnpb.py", "bench_generator.py", "bench_act.py"]
+
+if __name__ == "__main__":
+    failed = []
+    for name in BENCHES:
+        print(f"== {name}", flush=True)
+        if subprocess.run([sys.executable, str(HERE / name)], cwd=HERE.parent).returncode != 0:
+            failed.append(name)
+    subprocess.run([sys.executable, str(HERE / "update_readme.py")], cwd=HERE.parent, check=True)
+    if failed:
+        raise SystemExit(f"failed: {', '.join(failed)}")
