@@ -45,6 +45,36 @@ def record(stack: Stack, name: str) -> str:
     return [line for line in r.stdout.splitlines() if line.startswith("saved")][-1]
 
 
+def best_shift(session, demo_name: str, model, timeline, steps: int) -> tuple[float, float]:
+    """Diagnostic: the tracking RMSE (rad) with the measured angles shifted in
+    time by the best offset within ±0.3 s (10 ms grid), and that offset (s).
+
+    play_and_compare starts a primitive's measured segment when the bench
+    *receives* the generator's segment-change status; a late status (a loaded
+    machine) shifts the comparison. This separates timing from shape."""
+    from palro_svc.demos_client import DemosClient
+    from palro_svc.models_client import teacher_signal
+
+    demo = DemosClient(session, "r1").get(demo_name)
+    t = demo.stamps_ns.astype(np.int64)
+    x = demo.joints(model.joint_names)
+    t0 = sorted(timeline.spans.items())[0][1][0]
+    teacher = teacher_signal(session, model, model.primitive(timeline.names[0]))[:steps]
+    n = len(teacher)
+    best = (float("inf"), 0.0)
+    step = model.info.step_s or 0.1
+    for shift_ms in range(-300, 301, 10):
+        grid = t0 + shift_ms * 1_000_000 + (np.arange(n) * step * 1e9).astype(np.int64)
+        if grid[0] < t[0] or grid[-1] > t[-1]:
+            continue
+        g, tt = (grid - t[0]).astype(float), (t - t[0]).astype(float)
+        seg = np.stack([np.interp(g, tt, x[:, j]) for j in range(x.shape[1])], axis=1)
+        rmse = float(np.sqrt(np.mean((seg - teacher) ** 2)))
+        if rmse < best[0]:
+            best = (rmse, shift_ms / 1000.0)
+    return best
+
+
 def main() -> None:
     from palro.v1 import generator_pb2
     from palro_svc import bus
@@ -92,7 +122,8 @@ def main() -> None:
                 for r in RS:
                     req = generator_pb2.PlayRequest(model_id=model_id, primitives=[name], teacher_ratio=r,
                                                     tag="bench_act")
-                    results, timeline = play_and_compare(s, "r1", req, f"bench-act-{name}-r{r:g}".replace(".", "_"))
+                    demo_name = f"bench-act-{name}-r{r:g}".replace(".", "_")
+                    results, timeline = play_and_compare(s, "r1", req, demo_name)
                     row = rows[name]
                     if not results:
                         row[f"track_r{r:g}_rad"] = float("nan")
@@ -100,9 +131,14 @@ def main() -> None:
                         row[f"track_r{r:g}_rad"] = t.rmse_rad
                         row[f"track_r{r:g}_scaled"] = t.rmse_scaled
                         row[f"track_r{r:g}_steps"] = t.steps
+                        rmse, shift = best_shift(s, demo_name, model, timeline, t.steps)
+                        row[f"track_r{r:g}_best_shift_rad"] = rmse
+                        row[f"track_r{r:g}_best_shift_s"] = shift
                     row[f"upright_r{r:g}"] = bool(timeline.upright_always)
                     row[f"max_tilt_r{r:g}"] = float(timeline.max_tilt)
-                    print(f"{name} r={r:g}: tracking {row[f'track_r{r:g}_rad']:.4f} rad, "
+                    print(f"{name} r={r:g}: tracking {row[f'track_r{r:g}_rad']:.4f} rad "
+                          f"({row.get(f'track_r{r:g}_best_shift_rad', float('nan')):.4f} at the best shift "
+                          f"{row.get(f'track_r{r:g}_best_shift_s', float('nan')):+.2f} s), "
                           f"{'upright' if timeline.upright_always else 'FELL'} (max tilt {timeline.max_tilt:.3f})",
                           flush=True)
             play_s = time.monotonic() - t0
@@ -121,15 +157,22 @@ def main() -> None:
         "over the 20 joints, radians. Generation RMSE: the network alone (`evaluation.evaluate`), "
         "scaled units (fraction of each joint's range) and radians.",
         "",
-        "| # | primitive | tracking r=0.3 (rad) | tracking r=0 (rad) | upright r=0.3 / r=0 (max tilt rad) "
+        "Best shift (diagnostic): the tracking RMSE with the measured angles moved in time by the offset "
+        "(within ±0.3 s) that fits the teacher best; play_and_compare starts a primitive when the generator's "
+        "segment-change status is received, so a late status shifts its comparison.",
+        "",
+        "| # | primitive | tracking r=0.3 (rad) | tracking r=0 (rad) | best shift r=0.3 / r=0: rad (s) "
+        "| upright r=0.3 / r=0 (max tilt rad) "
         "| generation r=0.3 scaled / rad | generation r=0 scaled / rad | training RMSE |",
-        "|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for i, name in enumerate(model.order, 1):
         row = rows[name]
         up = " / ".join(f"{'yes' if row[f'upright_r{r:g}'] else 'NO'} ({row[f'max_tilt_r{r:g}']:.3f})" for r in RS)
+        shifted = " / ".join(f"{row.get(f'track_r{r:g}_best_shift_rad', float('nan')):.4f} "
+                             f"({row.get(f'track_r{r:g}_best_shift_s', float('nan')):+.2f})" for r in RS)
         lines.append(
-            f"| {i} | {name} | {row['track_r0.3_rad']:.4f} | {row['track_r0_rad']:.4f} | {up} | "
+            f"| {i} | {name} | {row['track_r0.3_rad']:.4f} | {row['track_r0_rad']:.4f} | {shifted} | {up} | "
             f"{row['gen_r0.3_scaled']:.4f} / {row['gen_r0.3_rad']:.4f} | "
             f"{row['gen_r0_scaled']:.4f} / {row['gen_r0_rad']:.4f} | {row['train_rmse_scaled']:.4f} |")
     lines += ["", f"Wall time {wall:.0f} s (recording {record_s:.0f} s, training {train_s:.0f} s, "

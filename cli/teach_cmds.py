@@ -19,7 +19,6 @@ import os
 import select
 import sys
 import termios
-import threading
 import time
 import tty
 from pathlib import Path
@@ -192,7 +191,7 @@ def record(
 
 def _record_choreo(rc, robot, model, name, path: Path, notes, tags, overwrite, rate):
     from palro_svc import choreo as choreo_mod
-    from palro_svc.choreo_player import PlayerConfig, glide, play
+    from palro_svc.choreo_player import PlayerConfig, record
     from palro_svc.errors import BadRequest
 
     if rate <= 0:
@@ -200,39 +199,19 @@ def _record_choreo(rc, robot, model, name, path: Path, notes, tags, overwrite, r
     ch = choreo_mod.load(path, home=model.home)
     ch.validate(model)
     cfg = PlayerConfig(rate_hz=rate)
-    stop = threading.Event()
-    t_now = [0.0]
     latest, sub = rc.watch()
     states = robot.watch_states()
-    robot.mode("follow")
-    started = False
     try:
-        glide(robot, ch.sample(0.0), cfg)
-        rc.start(name, method="keyframes", notes=notes, tags=tags, source=str(path), overwrite=overwrite)
-        started = True
         with Live(console=console, refresh_per_second=8, transient=False) as live:
             def tick(t: float) -> None:
-                t_now[0] = t
                 if int(t * cfg.rate_hz) % 5 == 0:
                     pos = states.peek()
                     live.update(view(model, latest.peek(), pos.position if pos else None,
                                      f"{name}  ←  {path.name}  {min(t, ch.duration):5.2f}/{ch.duration:.2f} s"))
 
-            play(robot, ch, cfg, stop, tick)
-        status = rc.stop()
-        started = False
-        return status.last
+            return record(robot, rc, name, ch, source=str(path), notes=notes, tags=tags, overwrite=overwrite,
+                          config=cfg, on_tick=tick)
     finally:
-        if started:
-            try:
-                rc.stop(discard=True)
-                err_console.print(f"discarded the unfinished take of {name}")
-            except Exception:
-                pass
-        try:
-            robot.mode("hold")
-        except Exception:
-            pass
         sub.undeclare()
 
 

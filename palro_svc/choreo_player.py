@@ -71,3 +71,38 @@ def play(robot: RobotClient, choreo: Choreography, config: PlayerConfig = Player
     """Stream the whole choreography, then hold its last pose `settle_s`.
     The robot must be in follow mode; False when `stop` was set."""
     return _stream(robot, choreo.sample, choreo.duration + config.settle_s, config.rate_hz, stop, on_tick)
+
+
+def record(robot: RobotClient, recorder, name: str, choreo: Choreography, *, source: str = "",
+           notes: str = "", tags=(), overwrite: bool = False, config: PlayerConfig = PlayerConfig(),
+           stop: threading.Event | None = None, on_tick: Callable[[float], None] | None = None):
+    """Record `choreo` as demo `name`: glide to its first pose, start the
+    recorder, play it in follow mode, stop the recorder. Returns the DemoMeta.
+
+    An unfinished take (an error, Ctrl-C, `stop`) is discarded, and the robot
+    is left holding its pose whatever happens.
+    """
+    from palro_svc.errors import PalroError
+
+    robot.mode("follow")
+    started = False
+    try:
+        glide(robot, choreo.sample(0.0), config, stop)
+        recorder.start(name, method="keyframes", notes=notes, tags=list(tags), source=source, overwrite=overwrite)
+        started = True
+        finished = play(robot, choreo, config, stop, on_tick)
+        if not finished:
+            raise PalroError(f"the recording of {name} was stopped")
+        meta = recorder.stop().last
+        started = False
+        return meta
+    finally:
+        if started:
+            try:
+                recorder.stop(discard=True)
+            except PalroError:
+                pass
+        try:
+            robot.mode("hold")
+        except PalroError:
+            pass

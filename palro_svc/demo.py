@@ -70,27 +70,19 @@ class Report:
 
 def _record(session, robot: RobotClient, names: list[str], seconds: float, report: Report) -> list[str]:
     from palro_svc import choreo as choreo_mod
-    from palro_svc.choreo_player import PlayerConfig, glide, play
+    from palro_svc.choreo_player import record
     from palro_svc.demos_client import RecorderClient
 
     rec = RecorderClient(session, robot.keys.robot)
     model = robot.model()
-    cfg = PlayerConfig()
     recorded = []
     for name in names:
         ch = choreo_mod.load(CHOREO_DIR / f"{name}.toml", home=model.home)
         ch.validate(model)
         if seconds:
             ch = dataclasses.replace(ch, duration=min(ch.duration, seconds))
-        robot.mode("follow")
-        glide(robot, ch.sample(0.0), cfg)
-        rec.start(name, method="keyframes", source=f"choreo/{name}.toml", overwrite=True,
-                  notes="recorded by palro demo")
-        try:
-            play(robot, ch, cfg)
-        finally:
-            meta = rec.stop().last
-        robot.mode("hold")
+        meta = record(robot, rec, name, ch, source=f"choreo/{name}.toml", overwrite=True,
+                      notes="recorded by palro demo")
         report.say(f"recorded {name}: {meta.samples} samples, {meta.duration_s:.2f} s at {meta.rate_hz:.0f} Hz"
                    + (f" [{', '.join(meta.flags)}]" if meta.flags else ""))
         recorded.append(name)

@@ -26,7 +26,6 @@ commands are handled in the order they came.
 from __future__ import annotations
 
 import logging
-import os
 import queue
 import threading
 import time
@@ -40,21 +39,12 @@ from palro_svc import bus
 from palro_svc.demo_store import DemoStore, Quality, check_name
 from palro_svc.errors import BadRequest, BusError, Conflict, PalroError
 from palro_svc.keys import RobotKeys
+from palro_svc.paths import data_dir as default_data_dir
 from palro_svc.robot_client import RobotClient
 
 log = logging.getLogger("palro.recorder")
 
 FLAG_INTERRUPTED = "interrupted"  # the recorder was stopped (signal) mid-recording
-
-
-def default_data_dir() -> Path:
-    """PALRO_DATA, else the user's data dir (e.g. ~/.local/share/palro)."""
-    env = os.environ.get("PALRO_DATA")
-    if env:
-        return Path(env)
-    import platformdirs
-
-    return Path(platformdirs.user_data_dir("palro", appauthor=False))
 
 
 @dataclass
