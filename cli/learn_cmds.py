@@ -37,7 +37,8 @@ def trainer(
 
 @bus_command
 def train(
-    demos: Annotated[list[str], typer.Argument(help="demo names (one primitive each)")],
+    demos: Annotated[Optional[list[str]], typer.Argument(
+        help="demo names, one primitive each (default: the recorder's demos named <preset>_*)")] = None,
     preset: Annotated[str, typer.Option(help="exp1 (Table 1, 20 joints) or exp2 (Table 3, 8 joints)")] = "exp1",
     optimizer: Annotated[str, typer.Option(help="paper (gradient descent, β) or adam")] = "adam",
     iterations: Annotated[int, typer.Option(help="training iterations")] = 1500,
@@ -64,11 +65,19 @@ def train(
         except json.JSONDecodeError:
             overrides[key] = value  # a bare word is a string
     req = trainer_pb2.TrainRequest(
-        demos=demos, robot=bus.robot, preset=preset, optimizer=optimizer, iterations=iterations, seed=seed,
+        demos=demos or [], robot=bus.robot, preset=preset, optimizer=optimizer, iterations=iterations, seed=seed,
         device=device, name=name, primitive_names=primitive or [], target_rmse=target_rmse,
         overrides_json=json.dumps(overrides) if overrides else "",
     )
     with busmod.open_session(bus) as session:
+        if not req.demos:
+            from palro_svc.demos_client import DemosClient
+
+            found = sorted(m.name for m in DemosClient(session, bus.robot).list() if m.name.startswith(f"{preset}_"))
+            if not found:
+                raise BadRequest(f"no demos named {preset}_* on the recorder of {bus.robot}: name the demos to train on")
+            req.demos[:] = found
+            console.print(f"training on {', '.join(found)}")
         with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
                       TextColumn("rmse {task.fields[rmse]}"), TimeRemainingColumn(), console=console) as progress:
             task = progress.add_task("training", total=iterations, rmse="-")

@@ -47,11 +47,13 @@ def test_train_from_the_cli_and_get_the_model_from_another_process(stack):
 def test_experiment_ii_preset_models_the_eight_upper_body_joints(stack):
     start_learning_stack(stack, "sim", "recorder", "trainer")
     put_choreo_demos(stack, EXP2, seconds=3.0)
-    train(stack, EXP2, "--preset", "exp2", iterations=100)
+    put_choreo_demos(stack, EXP1[:1], seconds=3.0)  # not an exp2_* demo: left out
+    train(stack, [], "--preset", "exp2", iterations=100)  # no names: the recorder's exp2_* demos
     from palro_svc.models_client import fetch_model
 
     with bus.open_session(stack.bus_config()) as s:
         m = fetch_model(s, "latest")
+    assert [p.demo for p in m.info.primitives] == sorted(EXP2)
     assert m.joint_names == ["head_pan", "head_tilt", "l_shoulder_pitch", "l_shoulder_roll", "l_elbow",
                              "r_shoulder_pitch", "r_shoulder_roll", "r_elbow"]
     assert (m.net.cfg.n_in, m.net.cfg.n_hidden, m.net.cfg.beta, m.net.cfg.eta1, m.net.cfg.k2) == (8, 20, 0.01, 0.1, 0.5)
