@@ -49,17 +49,17 @@ def best_shift(session, demo_name: str, model, timeline, steps: int) -> tuple[fl
     """Diagnostic: the tracking RMSE (rad) with the measured angles shifted in
     time by the best offset within ±0.3 s (10 ms grid), and that offset (s).
 
-    play_and_compare starts a primitive's measured segment when the bench
-    *receives* the generator's segment-change status; a late status (a loaded
-    machine) shifts the comparison. This separates timing from shape."""
+    play_and_compare starts a primitive's measured segment at the generator's
+    own stamp of that segment's start; the shift left over is the robot's
+    lag behind its targets. This separates timing from shape."""
     from palro_svc.demos_client import DemosClient
     from palro_svc.models_client import teacher_signal
 
     demo = DemosClient(session, "r1").get(demo_name)
     t = demo.stamps_ns.astype(np.int64)
     x = demo.joints(model.joint_names)
-    t0 = sorted(timeline.spans.items())[0][1][0]
-    teacher = teacher_signal(session, model, model.primitive(timeline.names[0]))[:steps]
+    t0, _, name = sorted(timeline.spans.items())[0][1]
+    teacher = teacher_signal(session, model, model.primitive(name))[:steps]
     n = len(teacher)
     best = (float("inf"), 0.0)
     step = model.info.step_s or 0.1

@@ -41,7 +41,7 @@ def train(
         help="demo names, one primitive each (default: the recorder's demos named <preset>_*)")] = None,
     preset: Annotated[str, typer.Option(help="exp1 (Table 1, 20 joints) or exp2 (Table 3, 8 joints)")] = "exp1",
     optimizer: Annotated[str, typer.Option(help="paper (gradient descent, β) or adam")] = "adam",
-    iterations: Annotated[int, typer.Option(help="training iterations")] = 1500,
+    iterations: Annotated[int, typer.Option(help="training iterations (0: the preset's default)")] = 0,
     seed: Annotated[int, typer.Option(help="random seed")] = 0,
     device: Annotated[str, typer.Option(help="cpu, or cuda[:N] where there is a GPU")] = "cpu",
     name: Annotated[str, typer.Option(help="a name for the model")] = "",
@@ -80,10 +80,11 @@ def train(
             console.print(f"training on {', '.join(found)}")
         with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
                       TextColumn("rmse {task.fields[rmse]}"), TimeRemainingColumn(), console=console) as progress:
-            task = progress.add_task("training", total=iterations, rmse="-")
+            task = progress.add_task("training", total=iterations or None, rmse="-")
 
             def show(st):
-                progress.update(task, completed=st.iteration, description=f"{st.job_id} {st.state}",
+                progress.update(task, completed=st.iteration, total=st.iterations or None,
+                                description=f"{st.job_id} {st.state}",
                                 rmse=f"{st.rmse:.4f}" if st.rmse else "-")
 
             st = start_training(session, req, show)

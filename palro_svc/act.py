@@ -21,12 +21,47 @@ from palro_svc.keys import RobotKeys
 
 @dataclass
 class Timeline:
-    """When each primitive of a play was being played (ns), from the status."""
+    """What the generator played when, and how the robot stood meanwhile.
 
-    spans: dict[int, list[int]] = field(default_factory=dict)  # index -> [first_ns, last_ns]
-    names: dict[int, str] = field(default_factory=dict)
-    upright_always: bool = True
-    max_tilt: float = 0.0
+    Times are the generator's own stamps (`segment_start_ns`), so a status
+    that arrives late does not shift a primitive's window.
+    """
+
+    segments: list[tuple[int, str, int, str]] = field(default_factory=list)  # (start_ns, state, index, primitive)
+    end_ns: int = 0
+    robot: list[tuple[int, bool, float]] = field(default_factory=list)  # (stamp_ns, upright, tilt)
+
+    def add(self, st: generator_pb2.GeneratorStatus) -> None:
+        if st.segment_start_ns and (not self.segments or self.segments[-1][0] != st.segment_start_ns):
+            self.segments.append((st.segment_start_ns, st.state, st.index, st.primitive))
+        self.end_ns = max(self.end_ns, st.stamp_ns)
+
+    @property
+    def spans(self) -> dict[int, tuple[int, int, str]]:
+        """index -> (start_ns, end_ns, primitive) of each primitive played."""
+        out = {}
+        segs = sorted(self.segments)
+        for k, (start, state, index, name) in enumerate(segs):
+            if state == "playing":
+                end = segs[k + 1][0] if k + 1 < len(segs) else self.end_ns
+                out[index] = (start, end, name)
+        return out
+
+    def _during(self, t0: int | None = None, t1: int | None = None) -> list[tuple[int, bool, float]]:
+        t0 = t0 if t0 is not None else (min(s[0] for s in self.segments) if self.segments else 0)
+        t1 = t1 if t1 is not None else (self.end_ns or 2**63)
+        return [r for r in self.robot if t0 <= r[0] <= t1]
+
+    def upright_between(self, t0: int, t1: int) -> bool:
+        return all(up for _, up, _ in self._during(t0, t1))
+
+    @property
+    def upright_always(self) -> bool:
+        return all(up for _, up, _ in self._during())
+
+    @property
+    def max_tilt(self) -> float:
+        return max((tilt for _, _, tilt in self._during()), default=0.0)
 
 
 def play(session, robot: str, request: generator_pb2.PlayRequest, on_status=None,
@@ -39,16 +74,11 @@ def play(session, robot: str, request: generator_pb2.PlayRequest, on_status=None
 
     def on_gen(st: generator_pb2.GeneratorStatus) -> None:
         statuses.offer(st)
-        if reply_box and st.play_id == reply_box[0].play_id and st.state == "playing":
-            now = time.time_ns()
-            span = timeline.spans.setdefault(st.index, [now, now])
-            span[1] = now
-            timeline.names[st.index] = st.primitive
+        if reply_box and st.play_id == reply_box[0].play_id:
+            timeline.add(st)
 
     def on_robot(st: robot_pb2.RobotStatus) -> None:
-        if reply_box:
-            timeline.upright_always &= st.upright
-            timeline.max_tilt = max(timeline.max_tilt, st.torso_tilt)
+        timeline.robot.append((st.stamp_ns, st.upright, st.torso_tilt))
 
     subs = [
         bus.subscribe(session, keys.generator("status"), generator_pb2.GeneratorStatus, on_gen),
@@ -111,9 +141,9 @@ def play_and_compare(session, robot: str, request: generator_pb2.PlayRequest, na
     measured = demo.joints(model.joint_names)
     sc = model.net.scaling
     out = []
-    for index, (t0, t1) in sorted(timeline.spans.items()):
-        prim = model.primitive(timeline.names[index])
-        inside = (stamps >= t0) & (stamps <= t1 + 100_000_000)
+    for index, (t0, t1, name) in sorted(timeline.spans.items()):
+        prim = model.primitive(name)
+        inside = (stamps >= t0) & (stamps <= t1)
         if inside.sum() < 10:
             continue
         seg = resample(stamps[inside], measured[inside], model.info.step_s or 0.1)
@@ -122,5 +152,5 @@ def play_and_compare(session, robot: str, request: generator_pb2.PlayRequest, na
         err = seg[:n] - teacher[:n]
         out.append(Tracking(prim.name, float(np.sqrt(np.mean(err**2))),
                             float(np.sqrt(np.mean((sc.to_net(seg[:n]) - sc.to_net(teacher[:n])) ** 2))),
-                            timeline.upright_always, n))
+                            timeline.upright_between(t0, t1), n))
     return out, timeline

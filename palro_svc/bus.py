@@ -36,6 +36,7 @@ M = TypeVar("M", bound=Message)
 R = TypeVar("R", bound=Message)
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
+TX_QUEUE_BATCHES = 16
 MODES = ("peer", "client", "router")
 
 
@@ -115,6 +116,13 @@ class BusConfig:
             # asked for, so a test or a lab machine only sees what it names.
             if self.config_file is None or self.multicast:
                 conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast))
+            if self.config_file is None:
+                # zenoh queues 2 batches per priority and drops after 1 ms of
+                # congestion: a few ms without CPU then loses a 1 kHz target
+                # stream. 16 batches ride out a scheduling hiccup (16 ms at
+                # 1 kHz) while a dead link still drops instead of piling up.
+                for prio in ("real_time", "data_high"):
+                    conf.insert_json5(f"transport/link/tx/queue/size/{prio}", json.dumps(TX_QUEUE_BATCHES))
         except Exception as exc:
             raise BadRequest(f"bad endpoint or option: {_one_line(exc)}") from exc
         return conf

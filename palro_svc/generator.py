@@ -92,6 +92,7 @@ class _Now:
     i: int = 0
     total: int = 1
     done: int = 0
+    segment_start_ns: int = 0
 
 
 class GeneratorService:
@@ -208,6 +209,7 @@ class GeneratorService:
                 state="idle" if play is None else ("playing" if seg and seg.label != "transition" else "transition"),
                 queued=len(self._queue), targets_sent=self.sent, last_finished_id=self.last_finished,
                 last_stopped_id=self.last_stopped, stream_rate_hz=self._measured_rate(),
+                stamp_ns=time.time_ns(), segment_start_ns=now.segment_start_ns,
             )
             if play is not None:
                 st.play_id, st.model_id, st.tag, st.teacher_ratio = play.play_id, play.model.model_id, play.tag, play.r
@@ -327,6 +329,7 @@ class GeneratorService:
                         self._now = _Now(play=follow_on)
                     break
                 now.segment, now.i = now.segments.popleft(), 0
+                now.segment_start_ns = time.time_ns()
                 self._segment_changed = True
             else:
                 pose = now.segment.poses[now.i]

@@ -43,7 +43,7 @@ class StopRequest(_message.Message):
     def __init__(self) -> None: ...
 
 class GeneratorStatus(_message.Message):
-    __slots__ = ("state", "play_id", "model_id", "primitive", "index", "count", "step", "steps", "progress", "stream_rate_hz", "queued", "targets_sent", "last_finished_id", "last_stopped_id", "tag", "teacher_ratio")
+    __slots__ = ("state", "play_id", "model_id", "primitive", "index", "count", "step", "steps", "progress", "stream_rate_hz", "queued", "targets_sent", "last_finished_id", "last_stopped_id", "tag", "teacher_ratio", "stamp_ns", "segment_start_ns")
     STATE_FIELD_NUMBER: _ClassVar[int]
     PLAY_ID_FIELD_NUMBER: _ClassVar[int]
     MODEL_ID_FIELD_NUMBER: _ClassVar[int]
@@ -60,6 +60,8 @@ class GeneratorStatus(_message.Message):
     LAST_STOPPED_ID_FIELD_NUMBER: _ClassVar[int]
     TAG_FIELD_NUMBER: _ClassVar[int]
     TEACHER_RATIO_FIELD_NUMBER: _ClassVar[int]
+    STAMP_NS_FIELD_NUMBER: _ClassVar[int]
+    SEGMENT_START_NS_FIELD_NUMBER: _ClassVar[int]
     state: str
     play_id: int
     model_id: str
@@ -76,4 +78,6 @@ class GeneratorStatus(_message.Message):
     last_stopped_id: int
     tag: str
     teacher_ratio: float
-    def __init__(self, state: _Optional[str] = ..., play_id: _Optional[int] = ..., model_id: _Optional[str] = ..., primitive: _Optional[str] = ..., index: _Optional[int] = ..., count: _Optional[int] = ..., step: _Optional[int] = ..., steps: _Optional[int] = ..., progress: _Optional[float] = ..., stream_rate_hz: _Optional[float] = ..., queued: _Optional[int] = ..., targets_sent: _Optional[int] = ..., last_finished_id: _Optional[int] = ..., last_stopped_id: _Optional[int] = ..., tag: _Optional[str] = ..., teacher_ratio: _Optional[float] = ...) -> None: ...
+    stamp_ns: int
+    segment_start_ns: int
+    def __init__(self, state: _Optional[str] = ..., play_id: _Optional[int] = ..., model_id: _Optional[str] = ..., primitive: _Optional[str] = ..., index: _Optional[int] = ..., count: _Optional[int] = ..., step: _Optional[int] = ..., steps: _Optional[int] = ..., progress: _Optional[float] = ..., stream_rate_hz: _Optional[float] = ..., queued: _Optional[int] = ..., targets_sent: _Optional[int] = ..., last_finished_id: _Optional[int] = ..., last_stopped_id: _Optional[int] = ..., tag: _Optional[str] = ..., teacher_ratio: _Optional[float] = ..., stamp_ns: _Optional[int] = ..., segment_start_ns: _Optional[int] = ...) -> None: ...
