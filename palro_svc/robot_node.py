@@ -11,14 +11,17 @@
   velocity), and holds the pose when targets stop for `watchdog_s` seconds;
 - in `teach`, makes the joints compliant and keeps streaming states.
 
-Everything that touches the backend runs on the one control-loop thread;
-zenoh callbacks only hand work over to it.
+Everything that touches the backend holds one lock. A target is applied on
+zenoh's thread the moment it arrives (the target-to-motor latency is then
+the bus's, not a control period); every other request is handed over to the
+control loop.
 """
 
 from __future__ import annotations
 
 import logging
 import queue
+import sys
 import threading
 import time
 from collections import deque
@@ -75,8 +78,11 @@ class RobotNode:
         self.dt = backend.physics_dt or 1.0 / config.control_hz
         self.mode = MODE_BY_NAME[config.initial_mode]
         self.refusals = bus.Refusals(log)
-        self.targets: bus.Latest[robot_pb2.JointTarget] = bus.Latest()
         self._work: queue.SimpleQueue = queue.SimpleQueue()
+        # Everything that touches the backend or the filter holds this lock:
+        # the control loop, and zenoh's thread applying a target on arrival.
+        self._lock = threading.Lock()
+        self._running = False
         self.t = 0.0  # robot time, s
         self.accepted = 0
         self.clamped = 0
@@ -160,7 +166,6 @@ class RobotNode:
             self.backend.set_compliant(True)
         self.filter.hold()
         self.holding = mode == robot_pb2.MODE_FOLLOW
-        self.targets.take()  # a target sent before follow must not fire now
         self.mode = mode
         log.info("mode %s -> %s", MODE_NAMES.get(previous), MODE_NAMES[mode])
         return robot_pb2.ModeReply(mode=mode, previous=previous)
@@ -196,32 +201,35 @@ class RobotNode:
     def _wall_of(self, robot_t: float) -> float:
         return self._wall0 + robot_t / self.config.speed
 
+    def _on_target(self, msg: robot_pb2.JointTarget) -> None:
+        """zenoh's thread: apply a target the moment it arrives, so the
+        target-to-motor latency is not a control period."""
+        with self._lock:
+            if not self._running or self.mode != robot_pb2.MODE_FOLLOW:
+                return  # targets act only in follow
+            if not self._accept_target(msg):
+                return
+            if self.config.speed == 0:
+                self._control(0.0)
+                return
+            # Spend the part of this step that has already passed, so the
+            # velocity limit holds however targets and steps interleave.
+            now_t = (time.monotonic() - self._wall0) * self.config.speed
+            used = min(max(now_t - (self.t + self._spent), 0.0), self.dt - self._spent)
+            self._control(used)
+            self._spent += used
+
     def _wait_until(self, robot_t: float, stop: threading.Event) -> None:
-        """Sleep until the wall time of `robot_t`, applying targets the moment
-        they arrive (so target-to-motor latency is not a control period)."""
+        """Sleep until the wall time of `robot_t` (sub-millisecond)."""
         if self.config.speed == 0:
-            if self.mode == robot_pb2.MODE_FOLLOW and (msg := self.targets.take()) is not None:
-                if self._accept_target(msg):
-                    self._control(0.0)
             return
         deadline = self._wall_of(robot_t)
-        stepped_at = self.t + self._spent
         while not stop.is_set():
             left = deadline - time.monotonic()
             if left <= 0:
                 return
-            if self.mode == robot_pb2.MODE_FOLLOW:
-                msg = self.targets.wait(min(left, 0.05))
-                if msg is not None and self._accept_target(msg):
-                    # Spend the part of this step that has already passed.
-                    now_t = (time.monotonic() - self._wall0) * self.config.speed
-                    used = min(max(now_t - stepped_at, 0.0), robot_t - stepped_at)
-                    self._control(used)
-                    stepped_at += used
-                    self._spent += used
-            else:
-                # Sub-millisecond precision: sleep coarse, then spin briefly.
-                time.sleep(left - 0.0005 if left > 0.002 else min(left, 0.0002))
+            # Sleep coarse, then in short naps for the last 2 ms.
+            time.sleep(left - 0.0005 if left > 0.002 else min(left, 0.0002))
 
     def _publish_state(self, pub_state) -> None:
         m = self.backend.read()
@@ -263,11 +271,14 @@ class RobotNode:
 
     # -- main loop ---------------------------------------------------------
     def run(self, session, stop: threading.Event) -> None:
+        # A target handed over by zenoh's thread must not wait out Python's
+        # default 5 ms GIL switch interval behind this loop.
+        sys.setswitchinterval(0.0005)
         k = self.keys
         pub_state = bus.publisher(session, k.state, robot_pb2.JointState, bus.STATE)
         pub_status = bus.publisher(session, k.status, robot_pb2.RobotStatus, bus.STATUS)
         handles = [
-            bus.subscribe(session, k.target, robot_pb2.JointTarget, self.targets.offer, self.refusals),
+            bus.subscribe(session, k.target, robot_pb2.JointTarget, self._on_target, self.refusals),
             bus.serve(session, k.description, common_pb2.Empty, self._handle_description),
             bus.serve(session, k.mode, robot_pb2.ModeRequest, self._handle_mode, self.refusals),
             bus.serve(session, k.render, robot_pb2.RenderRequest, self._handle_render, self.refusals),
@@ -276,15 +287,17 @@ class RobotNode:
             handles.append(bus.subscribe(session, k.teach_guide, robot_pb2.JointTarget, self._on_guide, self.refusals))
         token = bus.declare_alive(session, k.alive(self.config.service))
 
-        start = self.backend.read()
-        self.filter.reset(start.position)
-        if self.mode == robot_pb2.MODE_TEACH:
-            self.backend.set_compliant(True)
+        with self._lock:
+            start = self.backend.read()
+            self.filter.reset(start.position)
+            if self.mode == robot_pb2.MODE_TEACH:
+                self.backend.set_compliant(True)
+            self._wall0 = time.monotonic()
+            self._running = True
         state_period = 1.0 / self.config.state_rate_hz
         status_every = max(1, round(self.config.state_rate_hz / self.config.status_rate_hz))
         next_pub = 0.0
         n_pub = 0
-        self._wall0 = time.monotonic()
         rtf_wall, rtf_t = self._wall0, 0.0
         log.info(
             "robot %s up: %d joints, state %.0f Hz, step %.2f ms, speed %s",
@@ -294,29 +307,32 @@ class RobotNode:
             while not stop.is_set():
                 if self.config.duration_s and self.t >= self.config.duration_s:
                     break
-                self._run_work()
+                with self._lock:
+                    self._run_work()
                 next_step = self.t + self.dt
                 if next_pub <= next_step - 1e-12:
                     # A state falls due before the next step: publish on time.
                     self._wait_until(next_pub, stop)
-                    self._publish_state(pub_state)
-                    n_pub += 1
-                    next_pub = n_pub * state_period
-                    if n_pub % status_every == 0:
-                        now = time.monotonic()
-                        if now > rtf_wall:
-                            self._rtf = (self.t - rtf_t) / (now - rtf_wall)
-                        rtf_wall, rtf_t = now, self.t
-                        pub_status.put(self.status())
+                    with self._lock:
+                        self._publish_state(pub_state)
+                        n_pub += 1
+                        next_pub = n_pub * state_period
+                        if n_pub % status_every == 0:
+                            now = time.monotonic()
+                            if now > rtf_wall:
+                                self._rtf = (self.t - rtf_t) / (now - rtf_wall)
+                            rtf_wall, rtf_t = now, self.t
+                            pub_status.put(self.status())
                     continue
                 self._wait_until(next_step, stop)
-                if self.mode == robot_pb2.MODE_FOLLOW and (msg := self.targets.take()) is not None:
-                    self._accept_target(msg)
-                self._control(max(self.dt - self._spent, 0.0))
-                self._spent = 0.0
-                self.backend.advance(self.dt)
-                self.t = next_step
+                with self._lock:
+                    self._control(max(self.dt - self._spent, 0.0))
+                    self._spent = 0.0
+                    self.backend.advance(self.dt)
+                    self.t = next_step
         finally:
+            with self._lock:
+                self._running = False
             token.undeclare()
             for h in handles:
                 h.undeclare()
