@@ -158,8 +158,8 @@ def main() -> None:
         "scaled units (fraction of each joint's range) and radians.",
         "",
         "Best shift (diagnostic): the tracking RMSE with the measured angles moved in time by the offset "
-        "(within ±0.3 s) that fits the teacher best; play_and_compare starts a primitive when the generator's "
-        "segment-change status is received, so a late status shifts its comparison.",
+        "(within ±0.3 s) that fits the teacher best; play_and_compare windows a primitive by the generator's "
+        "own stamp of its start, so what shift remains is the robot's lag behind its targets.",
         "",
         "| # | primitive | tracking r=0.3 (rad) | tracking r=0 (rad) | best shift r=0.3 / r=0: rad (s) "
         "| upright r=0.3 / r=0 (max tilt rad) "

@@ -72,7 +72,6 @@ def demo(
     import signal
     from pathlib import Path
 
-    from rich.markdown import Markdown
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
     from cli.common import console
@@ -98,5 +97,33 @@ def demo(
 
         report = demo_svc.run(cfg, say=lambda line: progress.console.print(f"[green]✓[/] {line}"),
                               on_train_progress=on_train)
-    console.print(Markdown((report / "summary.md").read_text()))
-    console.print(f"report in {report}/")
+    console.print(_summary_table(report))
+    console.print(f"report in {report}/ (summary.md has the same table)")
+
+
+def _summary_table(report):
+    import json
+
+    from rich.table import Table
+
+    summary = json.loads((report / "summary.json").read_text())
+    facts = summary["facts"]
+    table = Table(title=f"palro demo — model {summary['model']}",
+                  caption=f"gen: the network's RMSE at r = 0.3 / 0 (scaled units), var: variance kept at r = 0 (total), "
+                          f"trk: tracking RMSE on the robot (rad), up: stayed upright. Dance 3-1-2-3-4: "
+                          f"{'upright' if facts.get('dance_upright') else 'FELL'}, "
+                          f"tracking {facts.get('dance_tracking_rmse', float('nan')):.3f} rad. "
+                          f"{facts.get('wall_s', 0):.0f} s.")
+    table.add_column("#", no_wrap=True)
+    table.add_column("primitive", no_wrap=True, max_width=14, overflow="ellipsis")
+    for col in ("train", "gen .3", "gen 0", "var 0", "trk .3", "trk 0", "up"):
+        table.add_column(col, justify="right", no_wrap=True)
+
+    def f(row, key, fmt="{:.3f}"):
+        return fmt.format(row[key]) if row.get(key) is not None else "—"
+
+    for i, row in enumerate(summary["rows"], 1):
+        table.add_row(str(i), row["primitive"], f(row, "train_rmse"), f(row, "gen_r0.3"),
+                      f(row, "gen_r0"), f(row, "var_r0", "{:.2f}"), f(row, "track_r0.3"),
+                      f(row, "track_r0"), "yes" if row.get("upright") else "[red]no[/]")
+    return table

@@ -179,7 +179,8 @@ def summary_markdown(report: Report, model) -> str:
         "RMSE of the network is in scaled units (fraction of each joint's range); tracking RMSE on the "
         "robot is in radians, measured joint angles against the teacher demo.",
         "",
-        "| # | primitive | training RMSE | generation RMSE r=0.3 | generation RMSE r=0 | variance kept r=0 "
+        "| # | primitive | training RMSE | generation RMSE r=0.3 | generation RMSE r=0 "
+        "| variance kept r=0 (total / min joint) "
         "| tracking RMSE r=0.3 (rad) | tracking RMSE r=0 (rad) | upright |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
@@ -191,7 +192,7 @@ def summary_markdown(report: Report, model) -> str:
             return fmt.format(v) if v is not None else "—"
 
         lines.append(f"| {i} | {p.name} | {p.train_rmse:.4f} | {f('gen_r0.3')} | {f('gen_r0')} | "
-                     f"{f('var_r0', '{:.2f}')} | {f('track_r0.3', '{:.3f}')} | {f('track_r0', '{:.3f}')} | "
+                     f"{f('var_r0', '{:.2f}')} / {f('var_min_r0', '{:.2f}')} | {f('track_r0.3', '{:.3f}')} | {f('track_r0', '{:.3f}')} | "
                      f"{'yes' if row.get('upright', False) else 'NO'} |")
     facts = report.facts
     lines += [
@@ -238,6 +239,7 @@ def run(config: DemoConfig, say: Callable[[str], None] = print, on_train_progres
                 row["gen_r0.3"] = by_r[0.3].rmse
                 row["gen_r0"] = by_r[0.0].rmse
                 row["var_r0"] = by_r[0.0].variance_kept
+                row["var_min_r0"] = by_r[0.0].variance_kept_min
             model_figures(session, model, out, r=0.3, results=results)
             say("wrote the Figure 4 PNGs")
             renderer = _dance(session, config, model, out, report)
@@ -255,6 +257,8 @@ def run(config: DemoConfig, say: Callable[[str], None] = print, on_train_progres
     report.facts["wall_s"] = time.monotonic() - t_start
     md = summary_markdown(report, model)
     atomic_write_text(out / "summary.md", md)
-    atomic_write_text(out / "summary.json", json.dumps({"model": model.model_id, "rows": report.rows,
+    rows = [dict(primitive=p.name, train_rmse=p.train_rmse, **report.rows.get(p.name, {}))
+            for p in model.info.primitives]
+    atomic_write_text(out / "summary.json", json.dumps({"model": model.model_id, "rows": rows,
                                                          "facts": report.facts}, indent=2, default=float))
     return out

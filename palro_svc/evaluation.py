@@ -20,6 +20,7 @@ class Reproduction:
     r: float
     rmse: float             # scaled units (fraction of each joint's range)
     variance_kept: float    # total var(generated) / var(teacher) over moving joints
+    variance_kept_min: float  # the smallest per-joint ratio over moving joints
     generated: np.ndarray   # (T, J) rad
     teacher: np.ndarray     # (T, J) rad
 
@@ -33,8 +34,8 @@ def reproduce(model: LoadedModel, teacher_raw: np.ndarray, prim, r: float) -> Re
     gen = model.generate(np.asarray(prim.pb), teacher_raw[0], steps, r=r, teacher_raw=teacher_raw)
     g, t = sc.to_net(gen), sc.to_net(teacher_raw)
     rmse = float(np.sqrt(np.mean((g[1:] - t[1:]) ** 2)))
-    _, total = variance_kept(g, t)
-    return Reproduction(prim.name, r, rmse, total, gen, teacher_raw)
+    lowest, total = variance_kept(g, t)
+    return Reproduction(prim.name, r, rmse, total, lowest, gen, teacher_raw)
 
 
 def evaluate(session, model: LoadedModel, rs=(0.3, 0.0)) -> dict[str, dict[float, Reproduction]]:
