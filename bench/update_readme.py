@@ -13,7 +13,10 @@ def section() -> str:
     for name, title in ORDER:
         md = ROOT / "bench" / "results" / f"{name}.md"
         if md.exists():
-            parts.append(f"### {title} (`bench/results/{name}.md`)\n\n{md.read_text().strip()}\n")
+            # Demote the result's own headings below this section's.
+            body = "\n".join("###" + line if line.startswith("#") else line
+                             for line in md.read_text().strip().splitlines())
+            parts.append(f"### {title} (`bench/results/{name}.md`)\n\n{body}\n")
     return "\n".join(parts)
 
 
