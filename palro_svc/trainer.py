@@ -40,6 +40,7 @@ from palro_svc.keys import (
     TRAINER_PROGRESS, TRAINER_TRAIN, RobotKeys, alive_global,
 )
 from palro_svc.model_store import ModelStore
+from palro_svc.rnnpb.data import EXP2_JOINTS
 from palro_svc.robot import RobotModel
 from palro_svc.store_io import atomic_write_bytes
 
@@ -48,8 +49,7 @@ log = logging.getLogger("palro.trainer")
 # Joints each preset models (Experiment II: the neck and both arms, Table 3).
 PRESET_JOINTS = {
     "exp1": None,  # all of the robot's joints
-    "exp2": ["head_pan", "head_tilt", "l_shoulder_pitch", "l_shoulder_roll", "l_elbow",
-             "r_shoulder_pitch", "r_shoulder_roll", "r_elbow"],
+    "exp2": list(EXP2_JOINTS),
 }
 OPTIMIZERS = ("paper", "adam")
 MAX_ITERATIONS = 1_000_000

@@ -25,7 +25,6 @@ from __future__ import annotations
 import io
 import math
 import os
-import tempfile
 from pathlib import Path
 from typing import Iterator, Sequence
 
@@ -35,7 +34,7 @@ from PIL import Image
 
 from palro_svc.backend import RenderUnsupported
 from palro_svc.robot import RobotModel
-from palro_svc.store_io import atomic_write_bytes, fsync_dir
+from palro_svc.store_io import atomic_replace, atomic_write_bytes
 from sim.pybullet_backend import camera_rgb, joint_indices, load_urdf, make_ground
 
 # GIF delays are whole centiseconds and browsers slow anything under 2 cs
@@ -297,13 +296,10 @@ def _gif(frames: Iterator[np.ndarray], palette: Image.Image, delays_ms: list[int
 def _write_mp4(out: Path, frames: Iterator[np.ndarray], width: int, height: int, fps: float) -> None:
     import imageio_ffmpeg
 
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".mp4")
-    os.close(fd)
-    try:
+    with atomic_replace(out, suffix=".mp4") as tmp:
         # H.264 in yuv420p wants even sizes; a block of 2 pads at most a pixel.
         writer = imageio_ffmpeg.write_frames(
-            tmp, (width, height), fps=fps, codec="libx264", pix_fmt_out="yuv420p",
+            str(tmp), (width, height), fps=fps, codec="libx264", pix_fmt_out="yuv420p",
             macro_block_size=2, ffmpeg_log_level="error",
         )
         writer.send(None)
@@ -312,16 +308,6 @@ def _write_mp4(out: Path, frames: Iterator[np.ndarray], width: int, height: int,
                 writer.send(np.ascontiguousarray(rgb))
         finally:
             writer.close()
-        with open(tmp, "rb+") as f:
-            os.fsync(f.fileno())
-        os.replace(tmp, out)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    fsync_dir(out.parent)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -115,6 +115,46 @@ def test_bptt_matches_finite_differences():
     assert abs(float(fd) - float(g_u[0, 2, 1])) < 1e-7
 
 
+
+@pytest.mark.timeout(20)
+@pytest.mark.parametrize("ratio", ["teacher", "closed"])
+@pytest.mark.parametrize("norm", [False, True])
+def test_bptt_var_loss_matches_autograd_and_finite_differences(ratio, norm):
+    """The anti-collapse term λ Σ_k Σ_j w (var_t y − var_t x_d)² over real steps only (ragged lengths)."""
+    m, X, mask, u, noise = _tiny(False, norm=True)
+    S = X.shape[1] - 1
+    r = (torch.ones(S) if ratio == "teacher" else torch.zeros(S)).double()
+    lam = 0.7
+    L, sse, grads, g_u = bptt(m, X, mask, u, r, noise, var_loss=lam, var_loss_norm=norm)
+    L0, sse0, _, _ = bptt(m, X, mask, u, r, noise)
+    assert torch.equal(sse, sse0) and L > L0  # the term enters L, not the reported error
+    uu = u.clone().requires_grad_()
+    Y = m(X, m.pb_output(uu), r, noise)
+    D = X[:, 1:]
+    e = (Y - D) * mask[..., None]
+    L_ref = 0.5 * (e**2).sum() / mask.sum()
+    for k in range(X.shape[0]):  # per primitive, its real steps only: no padding in the variance
+        n = int(mask[k].sum())
+        vy, vd = Y[k, :n].var(0, unbiased=False), D[k, :n].var(0, unbiased=False)
+        w = 1.0 / (vd + 1e-4) ** 2 if norm else torch.ones_like(vd)
+        L_ref = L_ref + lam * (w * (vy - vd) ** 2).sum()
+    L_ref.backward()
+    assert torch.allclose(L, L_ref.detach(), atol=1e-12)
+    for n in PARAM_NAMES:
+        assert torch.allclose(grads[n], getattr(m, n).grad, atol=1e-10), n
+    assert torch.allclose(g_u, uu.grad, atol=1e-10)
+    h = 1e-6  # and by finite differences on a few weights
+    for n in ("v_i", "w_o", "v_c"):
+        p = getattr(m, n)
+        with torch.no_grad():
+            p[1, 2] += h
+            Lp = bptt(m, X, mask, u, r, noise, var_loss=lam, var_loss_norm=norm)[0]
+            p[1, 2] -= 2 * h
+            Lm = bptt(m, X, mask, u, r, noise, var_loss=lam, var_loss_norm=norm)[0]
+            p[1, 2] += h
+        assert abs(float((Lp - Lm) / (2 * h)) - float(grads[n][1, 2])) < 1e-6 * max(1.0, abs(float(grads[n][1, 2]))), n
+
+
 def _eq5_numpy(u, delta, du_prev, lengths, cfg):
     """eq.(5) written out with loops, independent of the vectorised version."""
     K, S, P = u.shape

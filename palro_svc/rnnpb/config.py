@@ -58,6 +58,9 @@ class RNNPBConfig:
     cl_ramp_frac: float = 0.15
     cl_anneal_start: float = 0.15
     cl_anneal_end: float = 0.15
+    # anti-collapse term in closed-loop iterations (r = 0): λ Σ_k Σ_j w (var_t y − var_t x_d)², see bptt
+    var_loss: float = 0.0  # λ; 0 = off
+    var_loss_norm: bool = False  # w = 1/(var_t x_d + 1e-4)²: relative mismatch instead of absolute
     input_noise: float = 0.01  # std of Gaussian noise added to the input after eq.(7) (scaled units)
     io_norm: str = "none"  # "none" (paper) | "data": fixed per-joint mean/std normalisation of input and output
     io_norm_floor: float = 0.02  # smallest std used by io_norm (scaled units): still joints are not blown up
@@ -90,6 +93,7 @@ class RNNPBConfig:
             (self.io_norm_floor > 0, "io_norm_floor must be > 0"),
             (self.dtype in ("float32", "float64"), "dtype must be 'float32' or 'float64'"),
             (self.max_iters > 0, "max_iters must be > 0"),
+            (self.var_loss >= 0, "var_loss must be >= 0"),
         ]
         for ok, msg in checks:
             if not ok:

@@ -13,15 +13,10 @@ import math
 import numpy as np
 
 from palro_svc.rnnpb.errors import RNNPBError
+from palro_svc.robot import JOINT_NAMES
 
-# Canonical PALRO joint order (20 joints).
-PALRO_JOINTS: tuple[str, ...] = (
-    "head_pan", "head_tilt",
-    "l_shoulder_pitch", "l_shoulder_roll", "l_elbow",
-    "r_shoulder_pitch", "r_shoulder_roll", "r_elbow",
-    "l_hip_yaw", "l_hip_roll", "l_hip_pitch", "l_knee", "l_ankle_pitch", "l_ankle_roll",
-    "r_hip_yaw", "r_hip_roll", "r_hip_pitch", "r_knee", "r_ankle_pitch", "r_ankle_roll",
-)
+# Canonical PALRO joint order (20 joints): the robot model's own.
+PALRO_JOINTS: tuple[str, ...] = JOINT_NAMES
 # Experiment II models only the head and the arms (Table 3: N = 8).
 EXP2_JOINTS: tuple[str, ...] = PALRO_JOINTS[:8]
 

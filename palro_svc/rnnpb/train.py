@@ -41,12 +41,17 @@ def step_mask(lengths: torch.Tensor, S: int) -> torch.Tensor:
 
 @torch.no_grad()
 def bptt(model: RNNPB, X: torch.Tensor, mask: torch.Tensor, u: torch.Tensor, r: torch.Tensor,
-         noise: torch.Tensor | None = None, need_weight_grads: bool = True):
+         noise: torch.Tensor | None = None, need_weight_grads: bool = True, var_loss: float = 0.0,
+         var_loss_norm: bool = False):
     """Forward + backward through time for a padded batch.
 
     X (K,T,N) teacher, mask (K,S), u (K,S,P) or (K,1,P) PB internal values,
     r (S,) teacher ratio of eq.(7) per step, noise (K,S,N) added to the input after eq.(7).
     Returns (L, sse_k (K,), grads {name: tensor} of L or None, g_u = ∂L/∂u).
+    var_loss λ > 0 adds the anti-collapse term (docs/rnnpb.md, "Known gap")
+      L_var = λ Σ_k Σ_j w_kj (var_t y_kj − var_t x_d,kj)²   over each primitive's real steps,
+    w_kj = 1 or, with var_loss_norm, 1/(var_t x_d,kj + 1e-4)² (relative mismatch; 1e-4 = std 0.01
+    floor); L then includes it, sse_k does not.
     Inside, tensors are time-major (S,K,·) so that each step reads a
     contiguous slice; α is folded into addmm (beta=α, alpha=α) to save an op
     per step: per-op overhead, not flops, is the cost at this size.
@@ -113,6 +118,16 @@ def bptt(model: RNNPB, X: torch.Tensor, mask: torch.Tensor, u: torch.Tensor, r: 
 
     # ---- backward through time ----
     dY = e / n_valid  # ∂L/∂y  (S,K,N)
+    if var_loss > 0:  # per primitive and joint, match the rollout's temporal variance to the teacher's
+        Sk = m.sum(0)[:, None]  # (K,1) real steps
+        mw = m[..., None]
+        yc = (Y - (Y * mw).sum(0) / Sk) * mw  # (S,K,N) centred, padding zeroed
+        dc_ = (D - (D * mw).sum(0) / Sk) * mw
+        var_y, var_d = (yc * yc).sum(0) / Sk, (dc_ * dc_).sum(0) / Sk  # (K,N)
+        w = 1.0 / (var_d + 1e-4) ** 2 if var_loss_norm else torch.ones_like(var_d)
+        diff = var_y - var_d
+        L = L + var_loss * (w * diff * diff).sum()
+        dY = dY + (var_loss * w * 2 * diff * 2 / Sk) * yc  # Σ_t yc = 0, so the mean's path drops out
     dsh = a * Hs * (1 - Hs)  # α·f(1-f): derivative of eq.(1), hidden  (S,K,H)
     dsc = a * Cs * (1 - Cs)  # same for context  (S,K,M)
     dc = torch.zeros_like(c_init)  # ∂L/∂(context output of step t), arriving from step t+1
@@ -294,7 +309,8 @@ class Trainer:
         noise = None
         if c.input_noise > 0:
             noise = (torch.randn(X[:, :S].shape, generator=self.gen, dtype=self.dtype) * c.input_noise).to(self.device)
-        L, sse_k, grads, g_u = bptt(self.model, X, mask, u, r, noise)
+        vl = c.var_loss if c.var_loss > 0 and self.teacher_ratio(self.iteration) == 0.0 else 0.0  # closed loop only
+        L, sse_k, grads, g_u = bptt(self.model, X, mask, u, r, noise, var_loss=vl, var_loss_norm=c.var_loss_norm)
         n_valid = mask.sum()
         rmse = math.sqrt(float(sse_k.sum() / (n_valid * c.n_in)))
         if not math.isfinite(rmse):
