@@ -321,7 +321,7 @@ def main() -> None:
         "session and again in the router: a process starved of CPU for a few periods drops samples by design, "
         "the raw stream as well as the generator's.",
         "",
-        f"1-min load average during the runs: "
+        "1-min load average during the runs: "
         + ", ".join(f"{k} Hz {v['loadavg_1min'][0]:.1f}→{v['loadavg_1min'][1]:.1f}" for k, v in rows.items())
         + f" (2 cores). Wall time {wall:.0f} s (training {train_s:.0f} s).",
     ]

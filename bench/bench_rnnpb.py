@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from palro_svc.rnnpb.config import config_from_preset, paper_faithful  # noqa: E402
-from palro_svc.rnnpb.data import (PALRO_JOINTS, SYNTHETIC_EXP1, SYNTHETIC_UNKNOWN, JointScaling, resample,  # noqa: E402
+from palro_svc.rnnpb.data import (SYNTHETIC_EXP1, SYNTHETIC_UNKNOWN, JointScaling, resample,  # noqa: E402
                                   standin_scaling, synthetic_demo)
 from palro_svc.rnnpb.generate import generate, rollout_rmse, variance_kept  # noqa: E402
 from palro_svc.rnnpb.model import PARAM_NAMES  # noqa: E402

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from bench.common import ROOT, Stack, percentiles, write_results  # noqa: E402
+from bench.common import Stack, percentiles, write_results  # noqa: E402
 
 
 def emulator_rtf(seconds: float) -> float:

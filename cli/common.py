@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import functools
 import inspect
-import sys
 import typing
 from pathlib import Path
 from typing import Annotated, Optional

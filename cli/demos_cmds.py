@@ -25,7 +25,7 @@ def _client(session, bus):
 
 
 def _method(meta) -> str:
-    from palro_svc.demo_store import METHOD_NAMES
+    from palro_svc.demo_file import METHOD_NAMES
 
     return METHOD_NAMES.get(meta.method, "?")
 
@@ -124,7 +124,7 @@ def import_(
 ) -> None:
     """Import a CSV file as a demo (all or nothing)."""
     from palro_svc import demo_io
-    from palro_svc.demo_store import check_name
+    from palro_svc.demo_file import check_name
 
     name = check_name(name or path.stem)
     with busmod.open_session(bus) as session:

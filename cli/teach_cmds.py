@@ -158,7 +158,7 @@ def record(
     *, bus: busmod.BusConfig,
 ) -> None:
     """Record a demonstration: a choreography played by the robot, or taught by hand."""
-    from palro_svc.demo_store import check_name
+    from palro_svc.demo_file import check_name
     from palro_svc.demos_client import DemosClient, RecorderClient
     from palro_svc.robot_client import RobotClient
 

@@ -22,7 +22,7 @@ from typing import Sequence
 import numpy as np
 
 from palro.v1 import recorder_pb2, robot_pb2
-from palro_svc import demo_store
+from palro_svc import demo_file
 from palro_svc.errors import BadRequest
 from palro_svc.robot import JOINT_NAMES
 from palro_svc.store_io import atomic_write_bytes
@@ -114,15 +114,15 @@ def parse_csv(text: str, source: str = "<csv>", degrees: bool = False,
 def write_mcap(path: Path, demo: recorder_pb2.Demonstration, topic: str | None = None) -> None:
     """A standalone MCAP of a demo, as the store holds it (protobuf JointState
     with the schema embedded, `palro.demo` metadata)."""
-    stamps, pos = demo_store.to_arrays(demo)
-    raw = demo_store.RawDemo(
-        records={demo_store.META_RECORDING: demo_store.meta_to_record(demo.meta)},
+    stamps, pos = demo_file.to_arrays(demo)
+    raw = demo_file.RawDemo(
+        records={demo_file.META_RECORDING: demo_file.meta_to_record(demo.meta)},
         topic=topic or f"palro/{demo.meta.robot_id or 'r1'}/joints/state",
         log_times=stamps.tolist(),
         messages=[robot_pb2.JointState(stamp_ns=int(s), seq=i + 1, position=p.tolist())
                   for i, (s, p) in enumerate(zip(stamps, pos))],
     )
-    atomic_write_bytes(Path(path), demo_store.encode_demo(demo.meta, raw))
+    atomic_write_bytes(Path(path), demo_file.encode_demo(demo.meta, raw))
 
 
 def plot_png(demo, path: Path, joints: Sequence[str] | None = None, step_s: float = 0.1,

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import logging
 import math
-import queue
 import threading
 import time
 from collections import deque
@@ -31,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from palro.v1 import generator_pb2, robot_pb2
+from palro.v1 import generator_pb2
 from palro_svc import bus, motion
 from palro_svc.errors import BadRequest, BusError, PalroError
 from palro_svc.keys import RobotKeys

@@ -36,7 +36,8 @@ from typing import Callable
 
 from palro.v1 import common_pb2, recorder_pb2, robot_pb2
 from palro_svc import bus
-from palro_svc.demo_store import DemoStore, Quality, check_name
+from palro_svc.demo_file import Quality, check_name
+from palro_svc.demo_store import DemoStore
 from palro_svc.errors import BadRequest, BusError, Conflict, PalroError
 from palro_svc.keys import RobotKeys
 from palro_svc.paths import data_dir as default_data_dir

@@ -7,7 +7,6 @@ into a directory of its own, and nothing from this repository. Run as
 
 import importlib.util
 import json
-import math
 import sys
 import threading
 import time

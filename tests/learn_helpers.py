@@ -3,7 +3,6 @@ for a real-time recording (the recorder's own tests cover recording)."""
 
 from __future__ import annotations
 
-import time
 
 import numpy as np
 

@@ -4,7 +4,6 @@ import threading
 import time
 
 import pytest
-import zenoh
 
 from palro.v1 import common_pb2, robot_pb2
 from palro_svc import bus

@@ -10,7 +10,8 @@ from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
 from palro.v1 import recorder_pb2, robot_pb2
-from palro_svc.demo_store import DemoStore, read_meta
+from palro_svc.demo_file import read_meta
+from palro_svc.demo_store import DemoStore
 from palro_svc.errors import BadRequest, Busy, Conflict, NotFound
 from palro_svc.robot import JOINT_NAMES
 

@@ -2,7 +2,6 @@
 
 import time
 
-import numpy as np
 import pytest
 
 from palro.v1 import generator_pb2

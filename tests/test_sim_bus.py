@@ -5,7 +5,6 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -53,7 +52,7 @@ def test_a_client_written_from_the_contract_alone_drives_the_robot(stack, tmp_pa
     assert report["hold_drift"] < 0.01
     assert report["still_streaming"] > 50
     assert sim.proc.poll() is None, "the emulator died"
-    with bus.open_session(stack.bus_config()) as s, RobotClient(s, "r1") as robot:
+    with bus.open_session(stack.bus_config()) as s:
         st, sub = bus.subscribe_latest(s, RobotKeys("r1").status, robot_pb2.RobotStatus)
         status = st.wait(3.0)
         sub.undeclare()

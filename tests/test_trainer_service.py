@@ -1,11 +1,8 @@
 """The trainer service through the real bus, from separate processes."""
 
-import json
-import os
 import signal
 import time
 
-import numpy as np
 import pytest
 
 from palro.v1 import trainer_pb2
