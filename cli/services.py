@@ -127,3 +127,45 @@ def _summary_table(report):
                       f(row, "gen_r0"), f(row, "var_r0", "{:.2f}"), f(row, "track_r0.3"),
                       f(row, "track_r0"), "yes" if row.get("upright") else "[red]no[/]")
     return table
+
+
+@bus_command
+def up(
+    *,
+    port: Annotated[int, typer.Option(help="the router's port on 127.0.0.1")] = 7447,
+    services: Annotated[str, typer.Option(help="services to start, comma separated")] = "sim,recorder,trainer,generator",
+    bus: busmod.BusConfig,
+) -> None:
+    """Run a whole local stack in this terminal: a router and the services, until Ctrl-C."""
+    import time
+    from pathlib import Path
+
+    from cli.common import console
+    from palro_svc.errors import BadRequest
+    from palro_svc.launcher import LocalStack
+    from palro_svc.paths import data_dir
+
+    import signal
+
+    def _term(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, _term)  # SIGTERM stops the stack as Ctrl-C does
+    names = [s.strip() for s in services.split(",") if s.strip()]
+    unknown = [n for n in names if n not in ("sim", "recorder", "trainer", "generator")]
+    if unknown:
+        raise BadRequest(f"unknown service(s): {', '.join(unknown)}")
+    logs = data_dir() / "logs"
+    with LocalStack(logs, router_port=port) as stack:
+        for name in names:
+            stack.start(name, "--robot", bus.robot)
+        with busmod.open_session(stack.bus_config) as session:
+            stack.wait_alive(session, names)
+        console.print(f"palro stack up on {stack.endpoint}: router, {', '.join(names)} (logs in {logs}); Ctrl-C stops it")
+        try:
+            while all(p.poll() is None for _, p in stack.procs):
+                time.sleep(0.5)
+            dead = [n for n, p in stack.procs if p.poll() is not None]
+            raise BadRequest(f"{', '.join(dead)} exited (see {logs})")
+        except KeyboardInterrupt:
+            console.print("stopping")

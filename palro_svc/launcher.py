@@ -35,13 +35,14 @@ def free_port() -> int:
 class LocalStack:
     """Processes of one stack. Use as a context manager."""
 
-    def __init__(self, log_dir: Path, bus_config: bus.BusConfig | None = None, start_router: bool = True):
+    def __init__(self, log_dir: Path, bus_config: bus.BusConfig | None = None, start_router: bool = True,
+                 router_port: int | None = None):
         self.log_dir = Path(log_dir)
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.procs: list[tuple[str, subprocess.Popen]] = []
         self.env = dict(os.environ, PYTHONUNBUFFERED="1")
         if start_router:
-            port = free_port()
+            port = router_port or free_port()
             self.endpoint = f"tcp/127.0.0.1:{port}"
             self.bus_config = bus.BusConfig(mode="client", connect=[self.endpoint])
             self.env.update(PALRO_CONNECT=self.endpoint, PALRO_MODE="client")

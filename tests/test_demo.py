@@ -79,3 +79,29 @@ def test_ctrl_c_stops_every_process_the_demo_started(tmp_path):
     time.sleep(0.5)
     assert not [p for p in pids if alive(p)], "Ctrl-C left processes behind"
     assert proc.returncode != 0
+
+
+@pytest.mark.timeout(120)
+def test_palro_up_runs_a_local_stack_and_sigterm_stops_all_of_it(tmp_path):
+    from tests.conftest import free_port, wait_for
+
+    port = free_port()
+    env = demo_env(tmp_path)
+    proc = subprocess.Popen([sys.executable, "-m", "cli.main", "up", "--port", str(port)], cwd=ROOT, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    logs = tmp_path / "data" / "logs"
+    wait_for(lambda: (logs / "pids.txt").exists() and len((logs / "pids.txt").read_text().split("\n")) > 5,
+             60, 0.2, "five processes started")
+    r = subprocess.run([sys.executable, "-m", "cli.main", "status", "--once", "-e", f"tcp/127.0.0.1:{port}"],
+                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0
+    time.sleep(5)
+    r = subprocess.run([sys.executable, "-m", "cli.main", "status", "--once", "-e", f"tcp/127.0.0.1:{port}"],
+                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
+    for service in ("router", "sim", "recorder", "trainer", "generator"):
+        assert service in r.stdout, r.stdout
+    pids = started_pids(tmp_path / "data")
+    os.killpg(proc.pid, signal.SIGTERM)
+    proc.wait(30)
+    time.sleep(0.5)
+    assert not [p for p in pids if alive(p)], "palro up left processes behind"
