@@ -59,8 +59,8 @@ class RNNPBConfig:
     cl_anneal_start: float = 0.15
     cl_anneal_end: float = 0.15
     # anti-collapse term in closed-loop iterations (r = 0): λ Σ_k Σ_j w (var_t y − var_t x_d)², see bptt
-    var_loss: float = 0.0  # λ; 0 = off
-    var_loss_norm: bool = False  # w = 1/(var_t x_d + 1e-4)²: relative mismatch instead of absolute
+    var_loss: float = 0.01  # λ; 0 = off (the behaviour before it, bit for bit)
+    var_loss_norm: bool = True  # w = 1/(var_t x_d + 1e-4)²: relative mismatch instead of absolute
     input_noise: float = 0.01  # std of Gaussian noise added to the input after eq.(7) (scaled units)
     io_norm: str = "none"  # "none" (paper) | "data": fixed per-joint mean/std normalisation of input and output
     io_norm_floor: float = 0.02  # smallest std used by io_norm (scaled units): still joints are not blown up
@@ -111,7 +111,7 @@ PRESETS: dict[str, dict] = {
 # What "paper-faithful" means for the fields the paper leaves open: plain
 # gradient descent, teacher forcing, no noise, a PB per time step, eq.(5) unclipped.
 PAPER_FAITHFUL = dict(optimizer="paper", closed_loop="none", input_noise=0.0, pb_step_clip=0.0, pb_time_varying=True,
-                      io_norm="none")
+                      io_norm="none", var_loss=0.0)
 
 
 # Opt-in closed-loop recipe (docs/rnnpb.md): fixed per-joint normalisation, then a partly
