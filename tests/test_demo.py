@@ -54,6 +54,12 @@ def test_demo_runs_to_the_end_and_stops_everything(tmp_path):
     for p in ("exp1_a_turn_left_shake_hands", "exp1_b_turn_right_shake_hands", "exp1_c_", "exp1_d_raise_left_hand_pose"):
         assert p in summary
     assert "Dance 3-1-2-3-4" in summary
+    # The learned motions keep the free-standing robot on its feet.
+    import json
+
+    facts = json.loads((out / "summary.json").read_text())
+    assert facts["facts"]["dance_upright"], facts["facts"]
+    assert all(row["upright"] for row in facts["rows"]), facts["rows"]
     pids = started_pids(out)
     assert len(pids) == 5  # router, sim, recorder, trainer, generator
     time.sleep(0.5)

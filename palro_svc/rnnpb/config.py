@@ -59,7 +59,7 @@ class RNNPBConfig:
     cl_anneal_start: float = 0.15
     cl_anneal_end: float = 0.15
     # anti-collapse term in closed-loop iterations (r = 0): λ Σ_k Σ_j w (var_t y − var_t x_d)², see bptt
-    var_loss: float = 0.01  # λ; 0 = off (the behaviour before it, bit for bit)
+    var_loss: float = 0.0  # λ of the anti-collapse variance term; 0 = off (default: see docs/rnnpb.md)
     var_loss_norm: bool = True  # w = 1/(var_t x_d + 1e-4)²: relative mismatch instead of absolute
     input_noise: float = 0.01  # std of Gaussian noise added to the input after eq.(7) (scaled units)
     io_norm: str = "none"  # "none" (paper) | "data": fixed per-joint mean/std normalisation of input and output
