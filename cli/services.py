@@ -138,7 +138,6 @@ def up(
 ) -> None:
     """Run a whole local stack in this terminal: a router and the services, until Ctrl-C."""
     import time
-    from pathlib import Path
 
     from cli.common import console
     from palro_svc.errors import BadRequest

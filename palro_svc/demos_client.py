@@ -84,9 +84,11 @@ class DemosClient(_Client):
     def list(self) -> list[recorder_pb2.DemoMeta]:
         return list(self._call(self.keys.demos("list"), common_pb2.Empty(), recorder_pb2.DemoList).demos)
 
+    def get_message(self, name: str) -> recorder_pb2.Demonstration:
+        return self._call(self.keys.demos("get"), recorder_pb2.DemoRef(name=name), recorder_pb2.Demonstration)
+
     def get(self, name: str) -> Demo:
-        return Demo.from_message(self._call(self.keys.demos("get"), recorder_pb2.DemoRef(name=name),
-                                            recorder_pb2.Demonstration))
+        return Demo.from_message(self.get_message(name))
 
     def delete(self, name: str) -> recorder_pb2.DemoMeta:
         return self._call(self.keys.demos("delete"), recorder_pb2.DemoRef(name=name), recorder_pb2.DemoMeta)

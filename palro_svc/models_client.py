@@ -10,10 +10,10 @@ import threading
 
 import numpy as np
 
-from palro.v1 import common_pb2, recorder_pb2, trainer_pb2
+from palro.v1 import common_pb2, trainer_pb2
 from palro_svc import bus
 from palro_svc.errors import BusError, NotFound
-from palro_svc.keys import MODELS_GET, MODELS_INFO, MODELS_LIST, RobotKeys
+from palro_svc.keys import MODELS_GET, MODELS_INFO, MODELS_LIST
 
 
 def _call(session, key, req, reply_type, timeout=15.0):
@@ -93,13 +93,7 @@ def teacher_signal(session, model: LoadedModel, prim: trainer_pb2.Primitive) -> 
     in radians over the model's joints: (T, J)."""
     from palro_svc.rnnpb.data import resample
 
-    robot = model.info.robot or "r1"
-    try:
-        demo = bus.call(session, RobotKeys(robot).demos("get"), recorder_pb2.DemoRef(name=prim.demo),
-                        recorder_pb2.Demonstration, 15.0)
-    except BusError:
-        raise BusError(f"the teacher signal needs the recorder of {robot!r}: is `palro recorder` running?") from None
-    names = list(demo.meta.joint_names)
-    pos = np.asarray(demo.position, dtype=float).reshape(-1, len(names))
-    cols = [names.index(j) for j in model.joint_names]
-    return resample(np.asarray(demo.stamp_ns, dtype=np.int64), pos[:, cols], model.info.step_s or 0.1)
+    from palro_svc.demos_client import DemosClient
+
+    demo = DemosClient(session, model.info.robot or "r1", timeout=15.0).get(prim.demo)
+    return resample(demo.stamps_ns.astype(np.int64), demo.joints(model.joint_names), model.info.step_s or 0.1)

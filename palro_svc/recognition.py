@@ -14,9 +14,9 @@ import time
 import numpy as np
 from rich.table import Table
 
-from palro.v1 import recorder_pb2, robot_pb2
+from palro.v1 import robot_pb2
 from palro_svc import bus
-from palro_svc.errors import BadRequest, BusError
+from palro_svc.errors import BadRequest
 from palro_svc.keys import RobotKeys
 from palro_svc.models_client import LoadedModel, fetch_model
 
@@ -42,14 +42,10 @@ def of_window(model: LoadedModel, stamps_ns, positions, joint_names):
 
 
 def of_demo(session, model: LoadedModel, robot: str, name: str):
-    try:
-        demo = bus.call(session, RobotKeys(robot).demos("get"), recorder_pb2.DemoRef(name=name),
-                        recorder_pb2.Demonstration, 15.0)
-    except BusError:
-        raise BusError("the recorder does not answer: is `palro recorder` running?") from None
-    names = list(demo.meta.joint_names)
-    pos = np.asarray(demo.position, dtype=float).reshape(-1, len(names))
-    return of_window(model, demo.stamp_ns, pos, names)
+    from palro_svc.demos_client import DemosClient
+
+    demo = DemosClient(session, robot, timeout=15.0).get(name)
+    return of_window(model, demo.stamps_ns.astype(np.int64), demo.positions, demo.joint_names)
 
 
 def live(session, model: LoadedModel, robot: str, window_s: float = 5.0, every_s: float = 0.5):

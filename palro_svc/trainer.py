@@ -34,7 +34,8 @@ import torch
 
 from palro.v1 import common_pb2, recorder_pb2, robot_pb2, trainer_pb2
 from palro_svc import bus
-from palro_svc.errors import BadRequest, BusError, NotFound, PalroError, RemoteError
+from palro_svc.demos_client import DemosClient
+from palro_svc.errors import BadRequest, BusError, NotFound, PalroError
 from palro_svc.keys import (
     MODELS_GET, MODELS_INFO, MODELS_LIST, TRAINER_CANCEL, TRAINER_JOB, TRAINER_JOBS,
     TRAINER_PROGRESS, TRAINER_TRAIN, RobotKeys, alive_global,
@@ -67,14 +68,6 @@ class TrainerConfig:
 # ---------------------------------------------------------------------------
 # Preparing data (bus → arrays)
 # ---------------------------------------------------------------------------
-
-
-def fetch_demo(session, robot: str, name: str) -> recorder_pb2.Demonstration:
-    try:
-        return bus.call(session, RobotKeys(robot).demos("get"), recorder_pb2.DemoRef(name=name),
-                        recorder_pb2.Demonstration, timeout=15.0)
-    except BusError:
-        raise BusError(f"the recorder of robot {robot!r} does not answer: is `palro recorder` running?") from None
 
 
 def fetch_robot(session, robot: str) -> RobotModel:
@@ -254,8 +247,8 @@ class TrainerService:
         demos = []
         for name in req.demos:
             try:
-                demos.append(fetch_demo(self.session, robot_id, name))
-            except RemoteError as exc:
+                demos.append(DemosClient(self.session, robot_id, timeout=15.0).get_message(name))
+            except NotFound as exc:
                 raise NotFound(f"demo {name!r}: {exc}") from None
         sequences, starts, scaling = prepare(demos, robot, joints, step_s=0.1)
         names = list(req.primitive_names) or list(req.demos)
