@@ -7,7 +7,7 @@ PIP     = $(PY) -m pip
 TORCH_SPEC ?= torch==2.13.0
 DEMO_OUT ?= demo-report
 
-.PHONY: venv install test demo bench proto clean
+.PHONY: venv install test compose-test demo bench proto clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -20,6 +20,13 @@ venv install: $(VENV)/.installed
 
 test: $(VENV)/.installed
 	$(PY) -m pytest -q
+
+# The stack in Docker for real: builds the image (on a local stand-in base when
+# no registry is reachable: docker/build-base.sh, as root), brings it up with
+# host networking on loopback and runs the demo through it; then the same
+# behind the secure profile (docker/compose.secure.yml).
+compose-test: $(VENV)/.installed
+	$(PY) -m pytest -q -s tests/test_compose.py tests/test_compose_secure.py
 
 demo: $(VENV)/.installed
 	$(VENV)/bin/palro demo --out $(DEMO_OUT)

@@ -9,12 +9,12 @@ generator at its default 50 Hz), everything through the bus:
    for real: `palro teach record NAME --choreo FILE` as a subprocess;
 2. the exp1 preset is trained on them with the trainer's default length for
    the preset (what `palro demo` uses), unless --iterations is given;
-3. the generation RMSE of the network alone (palro_svc.evaluation.evaluate,
+3. the generation RMSE of the network alone (palro_svc.jobs.evaluation.evaluate,
    scaled units, and the same in radians) at r = 0.3 and r = 0;
 4. each primitive is played on its own at r = 0.3 and at r = 0 with
-   palro_svc.act.play_and_compare (what `palro act N --r R --compare` does):
+   palro_svc.generator.client.play_and_compare (what `palro act N --r R --compare` does):
    RMSE between the joint angles the robot reached (recorded by the recorder)
-   and the teacher demo, over the model's joints, and whether the robot
+   and the teacher take, over the model's joints, and whether the robot
    stayed upright (with its largest torso tilt).
 """
 
@@ -45,24 +45,24 @@ def record(stack: Stack, name: str) -> str:
     return [line for line in r.stdout.splitlines() if line.startswith("saved")][-1]
 
 
-def best_shift(session, demo_name: str, model, timeline, steps: int) -> tuple[float, float]:
+def best_shift(session, take_name: str, model, timeline, steps: int) -> tuple[float, float]:
     """Diagnostic: the tracking RMSE (rad) with the measured angles shifted in
     time by the best offset within ±0.3 s (10 ms grid), and that offset (s).
 
     play_and_compare starts a primitive's measured segment at the generator's
     own stamp of that segment's start; the shift left over is the robot's
     lag behind its targets. This separates timing from shape."""
-    from palro_svc.demos_client import DemosClient
-    from palro_svc.models_client import teacher_signal
+    from palro_svc.recorder.client import TakesClient
+    from palro_svc.trainer.models import teacher_signal
 
-    demo = DemosClient(session, "r1").get(demo_name)
-    t = demo.stamps_ns.astype(np.int64)
-    x = demo.joints(model.joint_names)
+    take = TakesClient(session, "r1").get(take_name)
+    t = take.stamps_ns.astype(np.int64)
+    x = take.joints(model.joint_names)
     t0, _, name = sorted(timeline.spans.items())[0][1]
     teacher = teacher_signal(session, model, model.primitive(name))[:steps]
     n = len(teacher)
     best = (float("inf"), 0.0)
-    step = model.info.step_s or 0.1
+    step = model.step_s
     for shift_ms in range(-300, 301, 10):
         grid = t0 + shift_ms * 1_000_000 + (np.arange(n) * step * 1e9).astype(np.int64)
         if grid[0] < t[0] or grid[-1] > t[-1]:
@@ -78,9 +78,9 @@ def best_shift(session, demo_name: str, model, timeline, steps: int) -> tuple[fl
 def main() -> None:
     from palro.v1 import generator_pb2
     from palro_svc import bus
-    from palro_svc.act import play_and_compare
-    from palro_svc.evaluation import evaluate
-    from palro_svc.models_client import fetch_model
+    from palro_svc.generator.client import play_and_compare
+    from palro_svc.jobs.evaluation import evaluate
+    from palro_svc.trainer.models import fetch_model
     from palro_svc.rnnpb.config import config_from_preset
 
     ap = argparse.ArgumentParser()
@@ -122,8 +122,8 @@ def main() -> None:
                 for r in RS:
                     req = generator_pb2.PlayRequest(model_id=model_id, primitives=[name], teacher_ratio=r,
                                                     tag="bench_act")
-                    demo_name = f"bench-act-{name}-r{r:g}".replace(".", "_")
-                    results, timeline = play_and_compare(s, "r1", req, demo_name)
+                    take_name = f"bench-act-{name}-r{r:g}".replace(".", "_")
+                    results, timeline = play_and_compare(s, "r1", req, take_name)
                     row = rows[name]
                     if not results:
                         row[f"track_r{r:g}_rad"] = float("nan")
@@ -131,7 +131,7 @@ def main() -> None:
                         row[f"track_r{r:g}_rad"] = t.rmse_rad
                         row[f"track_r{r:g}_scaled"] = t.rmse_scaled
                         row[f"track_r{r:g}_steps"] = t.steps
-                        rmse, shift = best_shift(s, demo_name, model, timeline, t.steps)
+                        rmse, shift = best_shift(s, take_name, model, timeline, t.steps)
                         row[f"track_r{r:g}_best_shift_rad"] = rmse
                         row[f"track_r{r:g}_best_shift_s"] = shift
                     row[f"upright_r{r:g}"] = bool(timeline.upright_always)
@@ -149,11 +149,11 @@ def main() -> None:
     lines = [
         "# Playing learned primitives on the robot (issue 5)",
         "",
-        f"Free-standing emulator; demos recorded for real with `palro teach record NAME --choreo FILE`; "
+        f"Free-standing emulator; takes recorded for real with `palro teach record NAME --choreo FILE`; "
         f"model `{model_id}` (preset exp1, {iterations} iterations = the trainer's default, "
         f"final training RMSE {model.info.final_rmse:.4f}, {train_s:.0f} s); each primitive played on its own "
         "by `palro generator` (50 Hz) through `play_and_compare` (= `palro act N --r R --compare`).",
-        "Tracking RMSE: measured joint angles (recorder, resampled to the 0.1 s step) vs the teacher demo, "
+        "Tracking RMSE: measured joint angles (recorder, resampled to the 0.1 s step) vs the teacher take, "
         "over the 20 joints, radians. Generation RMSE: the network alone (`evaluation.evaluate`), "
         "scaled units (fraction of each joint's range) and radians.",
         "",

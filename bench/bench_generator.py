@@ -1,9 +1,9 @@
 """Generator target-stream benchmark (issue 5): jitter and loss at 50, 100, 1000 Hz.
 
-    python bench/bench_generator.py [--seconds 60] [--short-seconds 30]
+    python bench/bench_generator.py [--seconds 60] [--short-seconds 30] [--rounds 3]
 
 A private stack (router, emulator, recorder, trainer) gets the Experiment I
-choreographies as demos (tests.learn_helpers.put_choreo_demos, no real-time
+choreographies as takes (tests.learn_helpers.put_choreo_takes, no real-time
 recording) and a small model (`palro train ... --iterations 300`). Then, per
 rate, two streams at the same time (so both see the same background load on
 a shared machine), the emulator running:
@@ -156,7 +156,7 @@ def measure_rate(stack, model_id: str, rate: float, seconds: float, tmp: Path) -
 
     from palro.v1 import generator_pb2
     from palro_svc import bus
-    from palro_svc.keys import RobotKeys
+    from palro_svc.bus.keys import RobotKeys
 
     keys = RobotKeys("r1")
     gen = stack.start("generator", "--rate", f"{rate:g}")
@@ -204,7 +204,32 @@ def measure_rate(stack, model_id: str, rate: float, seconds: float, tmp: Path) -
     g["play_stopped"] = bool(stopped.last_stopped_id >= rep.play_id)
     r["sent"] = raw_sent
     r["lost"] = raw_sent - (r["received"] - r["duplicates"])
-    return {"generator": g, "raw": r, "loadavg_1min": [load_before, os.getloadavg()[0]]}
+    return {"generator": g, "raw": r, "loadavg_1min": [load_before, os.getloadavg()[0]], "seconds": seconds}
+
+
+RATES = (50.0, 100.0, 1000.0)
+
+
+def _combine(rounds: list[dict]) -> dict:
+    """Per stream: medians of the jitter percentiles over the rounds (with the
+    p99's spread), sums of the counts; the per-round p99 ratio gen/raw."""
+    out = {}
+    for name in ("generator", "raw"):
+        ms = [m[name] for m in rounds]
+        p99s = [m["jitter_ms"]["p99"] for m in ms]
+        c = {k: int(sum(m[k] for m in ms)) for k in ("received", "sent", "lost", "seq_missing", "gap_events",
+                                                      "duplicates")}
+        c["longest_gap"] = max(m["longest_gap"] for m in ms)
+        c["jitter_ms"] = {k: float(np.median([m["jitter_ms"][k] for m in ms])) for k in ("p50", "p99", "max")}
+        c["p99_spread"] = [float(min(p99s)), float(max(p99s))]
+        c["rounds"] = ms
+        out[name] = c
+    ratios = [m["generator"]["jitter_ms"]["p99"] / m["raw"]["jitter_ms"]["p99"]
+              if m["raw"]["jitter_ms"]["p99"] > 0 else float("nan") for m in rounds]
+    out["ratio_vs_raw"] = {"p99": float(np.median(ratios)), "p99_min": float(min(ratios)),
+                           "p99_max": float(max(ratios)), "rounds": ratios}
+    out["loadavg_1min"] = [rounds[0]["loadavg_1min"][0], rounds[-1]["loadavg_1min"][1]]
+    return out
 
 
 def wait_alive(stack, *services: str, timeout: float = 60.0) -> None:
@@ -220,11 +245,11 @@ def wait_alive(stack, *services: str, timeout: float = 60.0) -> None:
     raise TimeoutError(f"{services} not alive after {timeout}s")
 
 
-def train(stack, demos: list[str], *extra: str) -> str:
-    """`palro train DEMOS ...` through the trainer service; returns the model id."""
+def train(stack, takes: list[str], *extra: str) -> str:
+    """`palro train TAKES ...` through the trainer service; returns the model id."""
     from bench.common import PALRO, ROOT
 
-    r = subprocess.run([*PALRO, "train", *demos, *extra], env=stack.env, cwd=ROOT, capture_output=True,
+    r = subprocess.run([*PALRO, "train", *takes, *extra], env=stack.env, cwd=ROOT, capture_output=True,
                        text=True, timeout=900)
     if r.returncode != 0:
         raise RuntimeError(r.stdout + r.stderr)
@@ -233,14 +258,17 @@ def train(stack, demos: list[str], *extra: str) -> str:
 
 def main() -> None:
     from bench.common import Stack, write_results
-    from tests.learn_helpers import put_choreo_demos
+    from tests.learn_helpers import put_choreo_takes
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=60.0, help="window at 1 kHz")
     ap.add_argument("--short-seconds", type=float, default=30.0, help="window at 50 and 100 Hz")
     ap.add_argument("--iterations", type=int, default=300)
+    ap.add_argument("--rounds", type=int, default=3,
+                    help="each window is split into this many rounds, interleaved across the rates; "
+                         "the median and the spread (min–max) over the rounds are reported")
     args = ap.parse_args()
-    demos = sorted(p.stem for p in (Path(__file__).resolve().parent.parent / "choreo").glob("exp1_*.toml"))
+    takes = sorted(p.stem for p in (Path(__file__).resolve().parent.parent / "choreo").glob("exp1_*.toml"))
     t_start = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="palro-bench-gen-") as tmpd, Stack() as stack:
         tmp = Path(tmpd)
@@ -250,26 +278,25 @@ def main() -> None:
         for svc in ("sim", "recorder", "trainer"):
             stack.start(svc, "--robot", "r1")
         wait_alive(stack, "sim", "recorder", "trainer")
-        put_choreo_demos(stack, demos)
+        put_choreo_takes(stack, takes)
         t0 = time.monotonic()
-        model_id = train(stack, demos, "--iterations", str(args.iterations))
+        model_id = train(stack, takes, "--iterations", str(args.iterations))
         train_s = time.monotonic() - t0
         print(f"trained {model_id} in {train_s:.1f} s", flush=True)
-        rows = {}
-        for rate in (50.0, 100.0, 1000.0):
-            seconds = args.seconds if rate >= 1000 else args.short_seconds
-            m = measure_rate(stack, model_id, rate, seconds, tmp)
-            for name in ("raw", "generator"):
-                print(f"{rate:g} Hz {name}: {json.dumps(m[name]['jitter_ms'])} lost {m[name]['lost']}", flush=True)
-            rows[f"{rate:g}"] = {"rate_hz": rate, "seconds": seconds, **m}
+        per_rate: dict[str, list[dict]] = {f"{r:g}": [] for r in RATES}
+        # Rounds interleave the rates, so that a disturbed stretch of the run
+        # spreads over all of them instead of deciding one.
+        for k in range(args.rounds):
+            for rate in RATES:
+                seconds = (args.seconds if rate >= 1000 else args.short_seconds) / args.rounds
+                m = measure_rate(stack, model_id, rate, seconds, tmp)
+                for name in ("raw", "generator"):
+                    print(f"round {k + 1} {rate:g} Hz {name}: {json.dumps(m[name]['jitter_ms'])} "
+                          f"lost {m[name]['lost']}", flush=True)
+                per_rate[f"{rate:g}"].append(m)
+        rows = {key: {"rate_hz": float(key), "seconds": sum(m["seconds"] for m in ms), **_combine(ms)}
+                for key, ms in per_rate.items()}
     wall = time.monotonic() - t_start
-
-    def ratio(a, b):
-        return a / b if b > 0 else float("nan")
-
-    for row in rows.values():
-        g, r = row["generator"]["jitter_ms"], row["raw"]["jitter_ms"]
-        row["ratio_vs_raw"] = {k: ratio(g[k], r[k]) for k in ("p50", "p99", "max")}
     r1k, r100 = rows["1000"], rows["100"]
     goals = {
         "no_loss_1khz": r1k["generator"]["lost"] == 0 and r1k["generator"]["seq_missing"] == 0,
@@ -293,7 +320,11 @@ def main() -> None:
         f"{r1k['seconds']:g} s at 1 kHz, {r100['seconds']:g} s at 50 and 100 Hz. "
         "Shared 2-core machine: absolute figures move with the load, the ratios are the comparison.",
         "",
-        "| rate | window | stream | jitter p50 / p99 / max (ms) | p99 ratio gen/raw | received / sent | "
+        f"Each window is {args.rounds} rounds, interleaved across the rates: jitter p50 / p99 / max are the "
+        "medians over the rounds, with the p99's spread (min–max) in brackets; the p99 ratio is taken per "
+        "round (both streams ran at the same time) and given as median (min–max); counts are summed.",
+        "",
+        "| rate | window | stream | jitter p50 / p99 (spread) / max (ms) | p99 ratio gen/raw | received / sent | "
         "lost (sent − received) | seq gaps (bursts, longest) |",
         "|---|---|---|---|---|---|---|---|",
     ]
@@ -301,9 +332,12 @@ def main() -> None:
         for name in ("raw", "generator"):
             m = row[name]
             j = m["jitter_ms"]
-            rat = f"{row['ratio_vs_raw']['p99']:.2f}" if name == "generator" else "—"
+            sp = m["p99_spread"]
+            rr = row["ratio_vs_raw"]
+            rat = f"{rr['p99']:.2f} ({rr['p99_min']:.2f}–{rr['p99_max']:.2f})" if name == "generator" else "—"
             lines.append(f"| {key} Hz | {row['seconds']:g} s | {'palro generator' if name == 'generator' else 'raw zenoh'} | "
-                         f"{j['p50']:.3f} / {j['p99']:.3f} / {j['max']:.2f} | {rat} | {m['received']} / {m['sent']} | "
+                         f"{j['p50']:.3f} / {j['p99']:.3f} ({sp[0]:.3f}–{sp[1]:.3f}) / {j['max']:.2f} | {rat} | "
+                         f"{m['received']} / {m['sent']} | "
                          f"{m['lost']} | {m['seq_missing']} ({m['gap_events']}, {m['longest_gap']}) |")
     lines += [
         "",

@@ -16,7 +16,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "bench" / "results"
-PALRO = [sys.executable, "-m", "cli.main"]
+PALRO = [sys.executable, "-m", "palro_cli.main"]
 
 
 def free_port() -> int:

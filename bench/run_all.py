@@ -6,7 +6,8 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-BENCHES = ["bench_robot.py", "bench_rnnpb.py", "bench_generator.py", "bench_act.py"]
+BENCHES = ["bench_robot.py", "bench_rnnpb.py", "bench_generator.py", "bench_act.py", "bench_coordinator.py",
+           "bench_voice.py"]
 
 if __name__ == "__main__":
     failed = []

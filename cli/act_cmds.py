@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Annotated, Optional
 
@@ -12,7 +13,7 @@ from rich.table import Table
 from rich.console import Group
 from rich.text import Text
 
-from cli.common import bus_command, console
+from palro_cli.common import bus_command, console
 from palro_svc import bus as busmod
 from palro_svc.errors import BadRequest
 
@@ -24,7 +25,7 @@ def generator(
     bus: busmod.BusConfig,
 ) -> None:
     """Run the generator: plays learned primitives as joint targets."""
-    from palro_svc import generator as gen_svc
+    from palro_svc.generator import service as gen_svc
     from palro_svc.lifecycle import install_stop_signals, setup_logging
 
     setup_logging("generator")
@@ -57,9 +58,20 @@ def act(
 ) -> None:
     """Play learned primitives (or a sequence of them) on the robot."""
     from palro.v1 import generator_pb2
-    from palro_svc import act as act_svc
-    from palro_svc.keys import RobotKeys
+    from palro_svc.generator import client as act_svc
+    from palro_svc.bus.keys import RobotKeys
+    from palro_svc.robot.posture import upright_word
+    from palro_svc.trainer.models import model_info, model_line
 
+    # Checked before the bus is touched.
+    raw_pb = []
+    if pb:
+        try:
+            raw_pb = [float(v) for v in pb.split(",")]
+        except ValueError:
+            raise BadRequest(f"--pb takes numbers separated by commas, got {pb!r}") from None
+        if not all(math.isfinite(v) for v in raw_pb):
+            raise BadRequest(f"--pb takes finite numbers (no nan or inf), got {pb!r}")
     keys = RobotKeys(bus.robot)
     with busmod.open_session(bus) as session:
         if stop:
@@ -68,15 +80,12 @@ def act(
             console.print(f"stopped; robot holding. last play {st.last_stopped_id or '-'}")
             return
         names = list(primitives or []) + [s.strip() for s in sequence.split(",") if s.strip()]
-        raw_pb = []
-        if pb:
-            try:
-                raw_pb = [float(v) for v in pb.split(",")]
-            except ValueError:
-                raise BadRequest(f"--pb takes numbers separated by commas, got {pb!r}") from None
         if not names and not raw_pb:
             raise BadRequest("name a primitive, a --sequence or a --pb")
-        req = generator_pb2.PlayRequest(model_id=model, primitives=names, pb=raw_pb, teacher_ratio=r,
+        # Resolve `latest` once and say which model plays: the one shown is the one used.
+        info = model_info(session, model)
+        console.print(model_line(info), highlight=False)
+        req = generator_pb2.PlayRequest(model_id=info.model_id, primitives=names, pb=raw_pb, teacher_ratio=r,
                                         queue=queue, tag="cli")
         if no_wait:
             rep = busmod.call(session, keys.generator("play"), req, generator_pb2.PlayReply, timeout=60)
@@ -89,13 +98,17 @@ def act(
                     lambda st: live.update(_status_view(st)))
             else:
                 reply, timeline = act_svc.play(session, bus.robot, req, lambda st: live.update(_status_view(st)))
-        console.print(f"done; the robot stayed {'upright' if timeline.upright_always else '[red]NOT upright[/]'} "
-                      f"(max tilt {timeline.max_tilt:.3f} rad)")
+        if not console.is_terminal:
+            console.line()  # the live view's last frame ends without a newline there
+        up = timeline.upright_always
+        console.print("done; " + upright_word(up, "the robot stayed upright", "[red]the robot did NOT stay upright[/]",
+                                              "upright unknown (the robot reports no torso tilt)")
+                      + (f" (max tilt {timeline.max_tilt:.3f} rad)" if up is not None else ""))
         if compare:
-            table = Table(title="tracking on the robot vs the teacher demo")
+            table = Table(title="tracking on the robot vs the teacher take")
             for col in ("primitive", "RMSE rad", "RMSE scaled", "steps", "upright"):
                 table.add_column(col)
             for t in results:
                 table.add_row(t.primitive, f"{t.rmse_rad:.4f}", f"{t.rmse_scaled:.4f}", str(t.steps),
-                              "yes" if t.upright else "no")
+                              upright_word(t.upright, "yes", "no", "unknown"))
             console.print(table)

@@ -2,14 +2,17 @@
 
 `@bus_command` adds --connect/--listen/--mode/--zenoh-config/--robot (with
 PALRO_* environment defaults) to a command and passes a `BusConfig` as its
-`bus` argument; `@cli_errors` turns a domain error into one red line on
-stderr and exit code 1 — a user never sees a traceback for an expected error.
+`bus` argument; `@cli_errors` turns a domain error (PalroError) into one red
+line on stderr and exit code 1 — a user never sees a traceback for an
+expected error. Anything else is a bug and keeps its traceback, and
+`PALRO_DEBUG=1` shows the traceback of a domain error too.
 """
 
 from __future__ import annotations
 
 import functools
 import inspect
+import os
 import typing
 from pathlib import Path
 from typing import Annotated, Optional
@@ -24,6 +27,21 @@ console = Console()
 err_console = Console(stderr=True)
 
 
+def write_output(path: Path, data: bytes) -> None:
+    """Write a file the user named: its folder must exist (never created), and
+    a failure is one line naming the file."""
+    from palro_svc.errors import BadRequest
+    from palro_svc.store_io import atomic_write_bytes
+
+    path = Path(path)
+    if not path.parent.is_dir():
+        raise BadRequest(f"{path.parent}: no such directory (create it first)")
+    try:
+        atomic_write_bytes(path, data)
+    except OSError as exc:
+        raise BadRequest(f"cannot write {path}: {exc.strerror or exc}") from None
+
+
 def fail(message: str, code: int = 1) -> "typer.Exit":
     err_console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
     return typer.Exit(code)
@@ -35,10 +53,11 @@ def cli_errors(fn):
         try:
             return fn(*args, **kwargs)
         except PalroError as exc:
+            # Only domain errors are expected; a ValueError or OSError that
+            # reaches here is a bug to be seen, not a line to be read.
+            if os.environ.get("PALRO_DEBUG") == "1":
+                raise
             raise fail(str(exc)) from None
-        except (ValueError, OSError) as exc:
-            # Library-level refusals (bad file, bad value) are expected too.
-            raise fail(f"{type(exc).__name__}: {exc}") from None
         except KeyboardInterrupt:
             err_console.print("interrupted")
             raise typer.Exit(130) from None
@@ -94,7 +113,7 @@ def bus_command(fn):
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
-        from palro_svc.keys import check_chunk
+        from palro_svc.bus.keys import check_chunk
 
         robot = kwargs.pop("bus_robot")
         cfg = BusConfig.from_env(

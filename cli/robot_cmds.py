@@ -13,12 +13,13 @@ from rich.table import Table
 from rich.console import Group
 from rich.text import Text
 
-from cli.common import bus_command, console
+from palro_cli.common import bus_command, console
 from palro.v1 import robot_pb2
 from palro_svc import bus as busmod
 from palro_svc.errors import BadRequest
-from palro_svc.keys import RobotKeys, service_from_alive_key
-from palro_svc.robot_node import MODE_NAMES
+from palro_svc.bus.keys import RobotKeys, service_from_alive_key
+from palro_svc.robot.node import MODE_NAMES
+from palro_svc.robot.posture import upright_of
 
 robot_app = typer.Typer(help="Command the robot through the bus.", no_args_is_help=True)
 
@@ -43,7 +44,7 @@ def robot_mode(
     *, bus: busmod.BusConfig,
 ) -> None:
     """Get or set the robot's mode."""
-    from palro_svc.robot_client import RobotClient
+    from palro_svc.robot.client import RobotClient
 
     with busmod.open_session(bus) as session, RobotClient(session, bus.robot) as robot:
         console.print(robot.mode(mode or None))
@@ -57,7 +58,7 @@ def robot_pose(
     *, bus: busmod.BusConfig,
 ) -> None:
     """Move joints to the given angles (rad); the other joints keep their place."""
-    from palro_svc.robot_client import RobotClient
+    from palro_svc.robot.client import RobotClient
 
     goal = _parse_pose(pose)
     with busmod.open_session(bus) as session, RobotClient(session, bus.robot) as robot:
@@ -75,11 +76,11 @@ def robot_render(
     *, bus: busmod.BusConfig,
 ) -> None:
     """Render the emulated robot to a PNG (headless TinyRenderer)."""
-    from palro_svc.robot_client import RobotClient
-    from palro_svc.store_io import atomic_write_bytes
+    from palro_svc.robot.client import RobotClient
+    from palro_cli.common import write_output
 
     with busmod.open_session(bus) as session, RobotClient(session, bus.robot) as robot:
-        atomic_write_bytes(out, robot.render(width, height, yaw, pitch, distance))
+        write_output(out, robot.render(width, height, yaw, pitch, distance))
     console.print(f"wrote {out}")
 
 
@@ -94,8 +95,13 @@ def _status_view(alive, model, state, rate, status) -> Group:
     head = Text()
     if status is not None:
         head.append(f"mode {MODE_NAMES.get(status.mode, '?')}  ", style="bold")
-        head.append("upright" if status.upright else "FALLEN", style="green" if status.upright else "bold red")
-        head.append(f"  tilt {np.degrees(status.torso_tilt):.1f}°  targets {status.targets_accepted} ok / "
+        up = upright_of(status)
+        if up is None:  # no IMU: neither "FALLEN" (NaN) nor a made-up "upright"
+            head.append("upright unknown (no torso tilt)", style="yellow")
+        else:
+            head.append("upright" if up else "FALLEN", style="green" if up else "bold red")
+            head.append(f"  tilt {np.degrees(status.torso_tilt):.1f}°")
+        head.append(f"  targets {status.targets_accepted} ok / "
                     f"{status.targets_rejected} refused  rtf {status.realtime_factor:.2f}")
         if status.watchdog_holding:
             head.append("  watchdog holding", style="yellow")
@@ -118,7 +124,7 @@ def status(
     *, bus: busmod.BusConfig,
 ) -> None:
     """A live view: services alive, the state rate, the joints and their limits."""
-    from palro_svc.robot_client import RobotClient
+    from palro_svc.robot.client import RobotClient
 
     keys = RobotKeys(bus.robot)
     with busmod.open_session(bus) as session, RobotClient(session, bus.robot) as robot:

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from pathlib import Path
+from typing import Annotated, Optional
 
 import typer
 
-from cli.common import bus_command
+from palro_cli.common import bus_command
 from palro_svc import bus as busmod
 from palro_svc.lifecycle import install_stop_signals, setup_logging
 
@@ -14,7 +15,7 @@ from palro_svc.lifecycle import install_stop_signals, setup_logging
 @bus_command
 def router(*, bus: busmod.BusConfig) -> None:
     """Run a zenoh router (default: listen on tcp/127.0.0.1:7447)."""
-    from palro_svc import router as router_svc
+    from palro_svc.bus import router as router_svc
 
     setup_logging("router")
     router_svc.run(bus, install_stop_signals())
@@ -33,10 +34,14 @@ def sim(
     duration: Annotated[float, typer.Option(help="stop after this many simulated s (0 = never)")] = 0.0,
     teach_joints: Annotated[str, typer.Option(help="joints made compliant in teach mode, comma separated "
                                               "(default: all with --fixed-base, else head and arms)")] = "",
+    backend: Annotated[str, typer.Option(help="the robot backend: pybullet (the emulator), skeleton (numpy-only "
+                                         "ideal servos: no IMU, no renderer; the adapter example), or another "
+                                         "registered in palro_svc.robot.service.BACKENDS")] = "pybullet",
     bus: busmod.BusConfig,
 ) -> None:
-    """Run the PyBullet emulator of the 20-joint humanoid on the bus."""
-    from palro_svc import robot_node, sim_service
+    """Run the PyBullet emulator of the 20-joint humanoid (or another backend) on the bus."""
+    from palro_svc.robot import node as robot_node
+    from palro_svc.robot import service as sim_service
     from palro_svc.errors import BadRequest
 
     if initial_mode not in robot_node.MODE_BY_NAME:
@@ -51,12 +56,12 @@ def sim(
     )
     joints = [j.strip() for j in teach_joints.split(",") if j.strip()] or None
     if joints:
-        from palro_svc.robot import JOINT_NAMES
+        from palro_svc.robot.model import JOINT_NAMES
 
         unknown = [j for j in joints if j not in JOINT_NAMES]
         if unknown:
             raise BadRequest(f"unknown joint(s) in --teach-joints: {', '.join(unknown)}")
-    sim_service.run(bus, sim_service.SimConfig(physics_hz, fixed_base, gui, node, joints), stop)
+    sim_service.run(bus, sim_service.SimConfig(physics_hz, fixed_base, gui, node, joints, backend), stop)
 
 
 @bus_command
@@ -64,25 +69,32 @@ def demo(
     *,
     out: Annotated[str, typer.Option("--out", help="report folder")] = "demo-report",
     iterations: Annotated[int, typer.Option(help="training iterations (0: the preset's default)")] = 0,
-    seconds_per_demo: Annotated[float, typer.Option(help="record only this many s of each choreography (0: all)")] = 0.0,
+    seconds_per_take: Annotated[float, typer.Option(help="record only this many s of each choreography (0: all)")] = 0.0,
     no_gif: Annotated[bool, typer.Option("--no-gif", help="skip the animated GIF")] = False,
+    voice: Annotated[bool, typer.Option("--voice", help="also run Experiment II by synthesised voice "
+                                        "(the listener, spoken instructions and good/bad; ~2 min more)")] = False,
+    voice_iterations: Annotated[int, typer.Option(help="training iterations of the Experiment II model "
+                                                  "(0: the preset's default)")] = 0,
     bus: busmod.BusConfig,
 ) -> None:
-    """The main job: record, train, generate and play the paper's Experiment I; write a report."""
+    """The main job: record, train, generate and play the paper's Experiment I, learn the dance by Q-learning;
+    with --voice also Experiment II by voice; write a report."""
     import signal
     from pathlib import Path
 
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from cli.common import console
-    from palro_svc import demo as demo_svc
+    from palro_cli.common import console
+    from palro_svc.jobs import demo as demo_svc
 
     def _term(signum, frame):
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, _term)
-    cfg = demo_svc.DemoConfig(out=Path(out), connect=bus.connect or None, robot=bus.robot, iterations=iterations,
-                              seconds_per_demo=seconds_per_demo, gif=not no_gif)
+    cfg = demo_svc.DemoConfig(out=Path(out), connect=bus.connect or None, zenoh_config=bus.config_file,
+                              robot=bus.robot, iterations=iterations,
+                              seconds_per_take=seconds_per_take, gif=not no_gif, voice=voice,
+                              voice_iterations=voice_iterations)
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
                   TextColumn("{task.fields[rmse]}"), TimeRemainingColumn(), console=console,
                   transient=True) as progress:
@@ -106,42 +118,48 @@ def _summary_table(report):
 
     from rich.table import Table
 
+    from palro_svc.robot.posture import upright_word
+
     summary = json.loads((report / "summary.json").read_text())
     facts = summary["facts"]
     table = Table(title=f"palro demo — model {summary['model']}",
-                  caption=f"gen: the network's RMSE at r = 0.3 / 0 (scaled units), var: variance kept at r = 0 (total), "
-                          f"trk: tracking RMSE on the robot (rad), up: stayed upright. Dance 3-1-2-3-4: "
-                          f"{'upright' if facts.get('dance_upright') else 'FELL'}, "
+                  caption=f"var / phase: the network's rollout at r = 0.3 and r = 0 against the take, on the joints "
+                          f"that move: least variance kept (var, target 0.8-1.25) and least phase correlation (ph, target "
+                          f">= 0.9); trk: tracking RMSE on the robot (rad); up: stayed upright. Dance: "
+                          f"{upright_word(facts.get('dance_upright'))}, "
                           f"tracking {facts.get('dance_tracking_rmse', float('nan')):.3f} rad. "
                           f"{facts.get('wall_s', 0):.0f} s.")
     table.add_column("#", no_wrap=True)
     table.add_column("primitive", no_wrap=True, max_width=14, overflow="ellipsis")
-    for col in ("train", "gen .3", "gen 0", "var 0", "trk .3", "trk 0", "up"):
+    for col in ("var.3", "ph.3", "var0", "ph0", "trk.3", "trk0", "up"):
         table.add_column(col, justify="right", no_wrap=True)
 
     def f(row, key, fmt="{:.3f}"):
         return fmt.format(row[key]) if row.get(key) is not None else "—"
 
     for i, row in enumerate(summary["rows"], 1):
-        table.add_row(str(i), row["primitive"], f(row, "train_rmse"), f(row, "gen_r0.3"),
-                      f(row, "gen_r0"), f(row, "var_r0", "{:.2f}"), f(row, "track_r0.3"),
-                      f(row, "track_r0"), "yes" if row.get("upright") else "[red]no[/]")
+        table.add_row(str(i), row["primitive"], f(row, "var_min_r0.3", "{:.2f}"), f(row, "phase_min_r0.3", "{:.2f}"),
+                      f(row, "var_min_r0", "{:.2f}"), f(row, "phase_min_r0", "{:.2f}"), f(row, "track_r0.3"),
+                      f(row, "track_r0"), upright_word(row.get("upright"), "yes", "[red]no[/]", "unknown"))
     return table
 
 
 @bus_command
 def up(
     *,
-    port: Annotated[int, typer.Option(help="the router's port on 127.0.0.1")] = 7447,
+    port: Annotated[Optional[int], typer.Option(
+        help="the router's port on 127.0.0.1 (default 7447, or the secure profile's)")] = None,
     services: Annotated[str, typer.Option(help="services to start, comma separated")] = "sim,recorder,trainer,generator",
+    secure: Annotated[Optional[Path], typer.Option(
+        "--secure", help="a `palro secure init` folder: mutual TLS, access control, a certificate per service")] = None,
     bus: busmod.BusConfig,
 ) -> None:
     """Run a whole local stack in this terminal: a router and the services, until Ctrl-C."""
     import time
 
-    from cli.common import console
+    from palro_cli.common import console
     from palro_svc.errors import BadRequest
-    from palro_svc.launcher import LocalStack
+    from palro_svc.jobs.stack import LocalStack
     from palro_svc.paths import data_dir
 
     import signal
@@ -155,12 +173,18 @@ def up(
     if unknown:
         raise BadRequest(f"unknown service(s): {', '.join(unknown)}")
     logs = data_dir() / "logs"
-    with LocalStack(logs, router_port=port) as stack:
+    with LocalStack(logs, router_port=port or (None if secure else 7447), secure_dir=secure) as stack:
         for name in names:
             stack.start(name, "--robot", bus.robot)
         with busmod.open_session(stack.bus_config) as session:
             stack.wait_alive(session, names)
         console.print(f"palro stack up on {stack.endpoint}: router, {', '.join(names)} (logs in {logs}); Ctrl-C stops it")
+        # How the other commands find this router (they default to port 7447):
+        console.print("in another terminal, before other palro commands:", highlight=False)
+        console.print(f"export PALRO_CONNECT={stack.endpoint}", highlight=False, soft_wrap=True)
+        if secure:  # the operator's certificate; another role's file for a narrower one
+            console.print(f"export PALRO_ZENOH_CONFIG={stack.bus_config.config_file.resolve()}", highlight=False,
+                          soft_wrap=True)
         try:
             while all(p.poll() is None for _, p in stack.procs):
                 time.sleep(0.5)

@@ -15,12 +15,6 @@ from a pipe, so a script can drive a take.
 
 from __future__ import annotations
 
-import os
-import select
-import sys
-import termios
-import time
-import tty
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -30,33 +24,38 @@ from rich.live import Live
 from rich.table import Table
 from rich.text import Text
 
-from cli.common import bus_command, console, err_console
+from palro_cli.common import bus_command, console, err_console
+from palro_cli.keys import TerminalKeys
 from palro_svc import bus as busmod
+from palro_svc.errors import PalroError
 from palro_svc.lifecycle import install_stop_signals, setup_logging
 
 teach_app = typer.Typer(help="Demonstrate motions to the robot and record them.", no_args_is_help=True)
 
 DataDir = Annotated[Optional[Path], typer.Option(
-    "--data-dir", envvar="PALRO_DATA", help="where demos are stored (default: the user's data dir)")]
+    "--data-dir", envvar="PALRO_DATA", help="where takes are stored (default: the user's data dir)")]
 
 
 @bus_command
 def recorder(
     *,
     data_dir: DataDir = None,
-    min_samples: Annotated[int, typer.Option(help="flag demos with fewer samples as too_short")] = 20,
+    min_samples: Annotated[int, typer.Option(help="flag takes with fewer samples as too_short")] = 20,
     flush_period: Annotated[float, typer.Option(help="s between fsyncs of a recording in progress")] = 0.25,
+    max_take: Annotated[float, typer.Option(help="every take ends after this many s at the latest")] = 600.0,
     bus: busmod.BusConfig,
 ) -> None:
-    """Run the recorder: records joint states into demos and serves the demo store."""
-    from palro_svc import recorder as rec
+    """Run the recorder: records joint states into takes and serves the take store."""
+    from palro_svc.recorder import service as rec
     from palro_svc.errors import BadRequest
 
+    if not max_take > 0:
+        raise BadRequest("--max-take must be > 0 s")
     if min_samples < 1 or flush_period <= 0:
         raise BadRequest("--min-samples must be >= 1 and --flush-period > 0")
     setup_logging("recorder")
     stop = install_stop_signals()
-    cfg = rec.RecorderConfig(min_samples=min_samples, flush_period_s=flush_period)
+    cfg = rec.RecorderConfig(min_samples=min_samples, flush_period_s=flush_period, max_take_s=max_take)
     if data_dir is not None:
         cfg.data_dir = data_dir
     rec.run(bus, cfg, stop)
@@ -105,38 +104,6 @@ def view(model, status, position, headline: str, help_line: str = "") -> Group:
     return Group(*parts)
 
 
-class TerminalKeys:
-    """Single key presses from stdin: cbreak on a terminal, bytes from a pipe."""
-
-    def __init__(self):
-        self.fd = sys.stdin.fileno()
-        self._saved = None
-        self.eof = False
-
-    def __enter__(self):
-        if os.isatty(self.fd):
-            self._saved = termios.tcgetattr(self.fd)
-            tty.setcbreak(self.fd)  # keys arrive at once; Ctrl-C still signals
-        return self
-
-    def __exit__(self, *exc):
-        if self._saved is not None:
-            termios.tcsetattr(self.fd, termios.TCSADRAIN, self._saved)
-
-    def read(self, timeout: float) -> str | None:
-        if self.eof:
-            time.sleep(timeout)
-            return None
-        ready, _, _ = select.select([self.fd], [], [], timeout)
-        if not ready:
-            return None
-        ch = os.read(self.fd, 1)
-        if not ch:
-            self.eof = True
-            return "eof"
-        return ch.decode("utf-8", "replace")
-
-
 # ---------------------------------------------------------------------------
 # palro teach record
 # ---------------------------------------------------------------------------
@@ -145,12 +112,13 @@ class TerminalKeys:
 @teach_app.command("record")
 @bus_command
 def record(
-    name: Annotated[str, typer.Argument(help="the demo's name: letters, digits, '_' or '-'")],
+    name: Annotated[str, typer.Argument(help="the take's name: letters, digits, '_' or '-'")],
     choreo: Annotated[Optional[Path], typer.Option("--choreo", help="play this keyframe choreography "
-                      "(choreo/*.toml) in follow mode instead of teaching by hand")] = None,
-    notes: Annotated[str, typer.Option(help="free text stored with the demo")] = "",
+                      "(a .toml file, or the name of a shipped one, e.g. exp1_a_turn_left_shake_hands) "
+                      "in follow mode instead of teaching by hand")] = None,
+    notes: Annotated[str, typer.Option(help="free text stored with the take")] = "",
     tag: Annotated[Optional[list[str]], typer.Option("--tag", help="a tag (repeatable)")] = None,
-    overwrite: Annotated[bool, typer.Option("--overwrite", help="replace a demo of that name")] = False,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="replace a take of that name")] = False,
     rate: Annotated[float, typer.Option(help="targets per second when playing a choreography")] = 50.0,
     max_duration: Annotated[float, typer.Option(help="stop a hand-taught take after this many s (0: by key)")] = 0.0,
     teach_mode: Annotated[bool, typer.Option("--teach-mode/--no-teach-mode",
@@ -158,9 +126,9 @@ def record(
     *, bus: busmod.BusConfig,
 ) -> None:
     """Record a demonstration: a choreography played by the robot, or taught by hand."""
-    from palro_svc.demo_file import check_name
-    from palro_svc.demos_client import DemosClient, RecorderClient
-    from palro_svc.robot_client import RobotClient
+    from palro_svc.recorder.take_file import check_name
+    from palro_svc.recorder.client import TakesClient, RecorderClient
+    from palro_svc.robot.client import RobotClient
 
     check_name(name)
     with busmod.open_session(bus) as session, RobotClient(session, bus.robot, source="choreo") as robot:
@@ -170,10 +138,10 @@ def record(
             from palro_svc.errors import Busy
 
             raise Busy(f"the recorder is already recording {st.name!r}")
-        if not overwrite and name in {m.name for m in DemosClient(session, bus.robot).list()}:
+        if not overwrite and name in {m.name for m in TakesClient(session, bus.robot).list()}:
             from palro_svc.errors import Conflict
 
-            raise Conflict(f"a demo named {name!r} exists; pass --overwrite to replace it")
+            raise Conflict(f"a take named {name!r} exists; pass --overwrite to replace it")
         model = robot.model()
         if choreo is not None:
             meta = _record_choreo(rc, robot, model, name, choreo, notes, tag or [], overwrite, rate)
@@ -190,12 +158,15 @@ def record(
 
 
 def _record_choreo(rc, robot, model, name, path: Path, notes, tags, overwrite, rate):
-    from palro_svc import choreo as choreo_mod
-    from palro_svc.choreo_player import PlayerConfig, record
+    from palro_svc.recorder import choreo as choreo_mod
+    from palro_svc.recorder.choreo_player import PlayerConfig, record
     from palro_svc.errors import BadRequest
 
     if rate <= 0:
         raise BadRequest("--rate must be > 0")
+    if not path.exists() and path.parent == Path("."):
+        # A bare name that is no file here: a shipped choreography (package data).
+        path = choreo_mod.shipped_path(path.name.removesuffix(".toml"))
     ch = choreo_mod.load(path, home=model.home)
     ch.validate(model)
     cfg = PlayerConfig(rate_hz=rate)
@@ -215,61 +186,36 @@ def _record_choreo(rc, robot, model, name, path: Path, notes, tags, overwrite, r
         sub.undeclare()
 
 
-HELP = "r/space start (again: re-record)   s/Enter save   d discard   q quit"
-
-
 def _record_by_hand(rc, robot, model, name, notes, tags, overwrite, max_duration, teach_mode):
+    from palro_svc.recorder.hand_take import HELP, HandTake
+
     latest, sub = rc.watch()
     states = robot.watch_states()
     if teach_mode:
         robot.mode("teach")
-    saved = None
-    recording = False
-    message = "teach mode: move the limbs, then press r" if teach_mode else "press r to start"
-
-    def start():
-        rc.start(name, method="kinesthetic", notes=notes, tags=tags, overwrite=overwrite,
-                 max_duration_s=max_duration)
-
+    take = HandTake(rc, name, notes=notes, tags=tags, overwrite=overwrite, max_duration_s=max_duration,
+                    teach_mode=teach_mode)
     try:
         with TerminalKeys() as keys, Live(console=console, refresh_per_second=8) as live:
-            while True:
-                key = keys.read(0.1)
-                st = latest.peek()
-                if recording and st is not None and not st.recording and st.last.name == name \
-                        and st.last.created_ns:  # stopped by max_duration
-                    saved, recording = st.last, False
+            while not take.done:
+                take.on_status(latest.peek())
+                if take.done:
                     break
-                if key in ("r", " "):
-                    if recording:
-                        rc.stop(discard=True)
-                        message = "discarded; recording again"
-                    start()
-                    recording = True
-                    message = message if message.startswith("discarded") else "recording"
-                elif key in ("s", "\n", "\r") and recording:
-                    saved, recording = rc.stop().last, False
-                    break
-                elif key == "d" and recording:
-                    rc.stop(discard=True)
-                    recording, message = False, "discarded; press r to record again"
-                elif key in ("q", "eof"):
-                    break
+                take.on_key(keys.read(0.1))
                 pos = states.peek()
-                live.update(view(model, rc.status() if recording else None, pos.position if pos else None,
-                                 f"{name}  {message}", HELP))
+                live.update(view(model, rc.status() if take.recording else None, pos.position if pos else None,
+                                 f"{name}  {take.message}", HELP))
     except KeyboardInterrupt:
         pass
     finally:
-        if recording:  # quit or Ctrl-C with a take in progress: keep it
-            try:
-                saved = rc.stop().last
-            except Exception as exc:
-                err_console.print(f"could not save the take: {exc}")
+        try:
+            take.finish()
+        except PalroError as exc:
+            err_console.print(f"could not save the take: {exc}")
         if teach_mode:
             try:
                 robot.mode("hold")
-            except Exception:
+            except PalroError:
                 pass
         sub.undeclare()
-    return saved
+    return take.saved

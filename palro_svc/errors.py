@@ -48,9 +48,29 @@ class RemoteError(PalroError):
         self.key = key
 
 
-_BY_CODE = {c.code: c for c in (BadRequest, NotFound, Conflict, Busy)}
+class Unsupported(PalroError):
+    """The robot or service does not offer this (an optional capability)."""
+
+    code = "unsupported"
 
 
-def from_code(code: str, message: str) -> PalroError:
-    """Rebuild the domain error a remote service raised."""
-    return _BY_CODE.get(code, PalroError)(message, code)
+# The one list of error codes on the wire (common.proto's Error.code).
+ERROR_CODES = ("bad_request", "not_found", "conflict", "busy", "unsupported", "unreachable", "internal")
+
+_BY_CODE = {c.code: c for c in (BadRequest, NotFound, Conflict, Busy, Unsupported, BusError)}
+_REMOTE_CLASSES: dict[str, type] = {}
+
+
+def remote_error(key: str, code: str, message: str) -> RemoteError:
+    """The domain error a remote service raised, rebuilt on this side.
+
+    It is both a RemoteError (it came over the bus, from `key`) and the domain
+    class of its code, so `except NotFound` works the same for a local and a
+    remote failure.
+    """
+    domain = _BY_CODE.get(code, PalroError)
+    cls = _REMOTE_CLASSES.get(code)
+    if cls is None:
+        cls = RemoteError if domain is PalroError else type(f"Remote{domain.__name__}", (RemoteError, domain), {})
+        _REMOTE_CLASSES[code] = cls
+    return cls(key, code, message)

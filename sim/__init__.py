@@ -1,5 +1,5 @@
 """The PyBullet emulator of a PALRO-class humanoid.
 
-`sim.humanoid` holds the robot as a table and writes `sim/palro.urdf`;
-`sim.pybullet_backend` is the only module that imports PyBullet.
+`palro_sim.humanoid` holds the robot as a table and writes `sim/palro.urdf`;
+`palro_sim.pybullet_backend` is the only module that imports PyBullet.
 """

@@ -1,6 +1,6 @@
 """The PyBullet emulator behind the generic `RobotBackend` interface.
 
-With `sim.replay` (which borrows its ground, URDF loading and camera from
+With `palro_sim.replay` (which borrows its ground, URDF loading and camera from
 here) this is the only code that imports PyBullet. Every call names its
 physics client (`physicsClientId`), so several emulated robots can live in
 one process, and the control and safety logic stays plain numpy elsewhere.
@@ -16,7 +16,6 @@ legs); `set_guide` plays the hand.
 
 from __future__ import annotations
 
-import io
 import math
 import os
 import tempfile
@@ -24,10 +23,9 @@ from typing import Sequence
 
 import numpy as np
 import pybullet as p
-from PIL import Image
 
-from palro_svc.backend import Measured, RobotBackend
-from palro_svc.robot import RobotModel
+from palro_svc.robot.backend import Measured, RobotBackend
+from palro_svc.robot.model import RobotModel
 
 
 # Position-motor gains of PyBullet's implicit servo (dimensionless: the
@@ -61,6 +59,12 @@ FRICTION = 1.0
 # (50, PyBullet's default, is 2x slower for no visible gain); pyramid
 # friction instead of the friction cone saves another ~20 %.
 SOLVER_ITERATIONS = 20
+# PyBullet's URDF joint limits are soft constraints: a falling robot drives a
+# joint up to ~0.07 rad past its limit. Hard end stops instead: after every
+# physics step a joint found past its limit is put back on it, its velocity
+# into the stop removed (an inelastic end stop), so the physical and the
+# reported angles never pass the limits (issue 13: goal 0.002 rad).
+LIMIT_SLACK = 0.0  # rad of overshoot tolerated before a joint is put back
 # The joints a free-standing robot makes compliant in teach mode: the
 # instructor moves the head and arms while the legs hold the robot up, as on
 # a real PALRO. A pinned robot cannot fall, so there every joint is.
@@ -74,7 +78,7 @@ UPPER_BODY: tuple[str, ...] = (
 class PyBulletBackend(RobotBackend):
     """One emulated humanoid on a flat floor.
 
-    `model` defaults to `sim.humanoid.load_model()`; its `urdf` text is what
+    `model` defaults to `palro_sim.humanoid.load_model()`; its `urdf` text is what
     PyBullet loads. The robot spawns in `start_pose` (default: the model's
     home pose) with its lowest point on the floor, or with its torso pinned in
     the air when `fixed_base` is set.
@@ -99,7 +103,7 @@ class PyBulletBackend(RobotBackend):
         teach_joints: Sequence[str] | None = None,
     ):
         if model is None:
-            from sim.humanoid import load_model
+            from palro_sim.humanoid import load_model
             model = load_model()
         if not model.urdf:
             raise ValueError("the robot model carries no URDF text to load")
@@ -123,6 +127,8 @@ class PyBulletBackend(RobotBackend):
         if self._cid < 0:
             raise RuntimeError("could not start a PyBullet physics client")
         self._closed = False
+        self._renderer = None   # palro_sim.render_process.RenderProcess, on first render
+        self._snapshot = None   # (q, base position, base orientation) at the last read()
         try:
             self._build(pose)
         except BaseException:
@@ -156,8 +162,10 @@ class PyBulletBackend(RobotBackend):
         self._guide: np.ndarray | None = None  # (N,) rad; only while compliant
         self._sliders: list[int] = []           # one per teach joint, GUI only
         self._steps = 0          # physics steps taken
+        self._lower, self._upper = model.lower, model.upper
         self._time = 0.0         # robot time asked for by advance(), s
         self._send_position(self._target)
+        self._end_stops()
 
     # -- set-up ---------------------------------------------------------------
     def _make_ground(self) -> int:
@@ -251,6 +259,7 @@ class PyBulletBackend(RobotBackend):
             elif self._compliant and self._guide is None:
                 self._send_slack()
             p.stepSimulation(physicsClientId=cid)
+            self._end_stops()
             self._steps += 1
 
     def render_png(self, width: int, height: int, yaw: float, pitch: float, distance: float) -> bytes:
@@ -258,17 +267,28 @@ class PyBulletBackend(RobotBackend):
 
         Degrees, as in the RenderRequest: yaw 0 puts the camera in front of
         the robot's starting heading (+x), +90 at its left side, and -90 at
-        its right; pitch < 0 looks down from above."""
-        cid = self._cid
-        base, _ = p.getBasePositionAndOrientation(self._body, physicsClientId=cid)
-        rgb = camera_rgb(cid, (base[0], base[1]), width, height, yaw, pitch, distance)
-        buf = io.BytesIO()
-        Image.fromarray(rgb, "RGB").save(buf, format="PNG")
-        return buf.getvalue()
+        its right; pitch < 0 looks down from above.
+
+        Drawn by a worker process (palro_sim.render_worker) from the pose of
+        the last physics step: PyBullet holds the GIL while it draws, and
+        this touches no PyBullet state here, so the node may call it from a
+        thread of its own while the control loop runs. One call at a time."""
+        from palro_sim.render_process import RenderProcess
+        from palro_svc.errors import PalroError
+
+        q, base, orn = self._snapshot
+        if self._renderer is None:
+            self._renderer = RenderProcess(self.model.urdf, self.model.names, self.fixed_base)
+        try:
+            return self._renderer.render(q, base, orn, width, height, yaw, pitch, distance)
+        except (OSError, RuntimeError, ValueError) as exc:
+            raise PalroError(f"the render failed: {exc}") from None
 
     def close(self) -> None:
         if not self._closed:
             self._closed = True
+            if self._renderer is not None:
+                self._renderer.close()
             p.disconnect(physicsClientId=self._cid)
 
     # -- extras ------------------------------------------------------------------
@@ -333,6 +353,21 @@ class PyBulletBackend(RobotBackend):
         self.close()
 
     # -- internals -----------------------------------------------------------------
+    def _end_stops(self) -> None:
+        """Hard joint limits (see LIMIT_SLACK), and the pose for render_png."""
+        cid, body = self._cid, self._body
+        states = p.getJointStates(body, self._joints, physicsClientId=cid)
+        q = np.fromiter((s[0] for s in states), float, len(states))
+        over, under = q > self._upper + LIMIT_SLACK, q < self._lower - LIMIT_SLACK
+        if over.any() or under.any():
+            for k in np.flatnonzero(over | under):
+                limit = self._upper[k] if over[k] else self._lower[k]
+                v = min(states[k][1], 0.0) if over[k] else max(states[k][1], 0.0)
+                p.resetJointState(body, self._joints[k], float(limit), float(v), physicsClientId=cid)
+                q[k] = limit
+        base, orn = p.getBasePositionAndOrientation(body, physicsClientId=cid)
+        self._snapshot = (q, base, orn)
+
     def _links(self) -> range:
         # -1 is the base (torso).
         return range(-1, p.getNumJoints(self._body, physicsClientId=self._cid))

@@ -6,8 +6,8 @@ of the HOME pose, so the feet of a standing performance are on the floor.
 Leg motions that would move the torso (a squat, a turn on the hip yaws) show
 the feet moving instead; pass `base_height` to lower the torso for a squat.
 
-    from sim.humanoid import load_model
-    from sim.replay import render_animation, render_still
+    from palro_sim.humanoid import load_model
+    from palro_sim.replay import render_animation, render_still
 
     model = load_model()
     render_animation(model, positions, times_s, "take.gif")  # (T, 20) rad, (T,) s
@@ -32,10 +32,10 @@ import numpy as np
 import pybullet as p
 from PIL import Image
 
-from palro_svc.backend import RenderUnsupported
-from palro_svc.robot import RobotModel
+from palro_svc.robot.backend import RenderUnsupported
+from palro_svc.robot.model import RobotModel
 from palro_svc.store_io import atomic_replace, atomic_write_bytes
-from sim.pybullet_backend import camera_rgb, joint_indices, load_urdf, make_ground
+from palro_sim.pybullet_backend import camera_rgb, joint_indices, load_urdf, make_ground
 
 # GIF delays are whole centiseconds and browsers slow anything under 2 cs
 # down to 10 cs, so 50 fps is the ceiling.
@@ -311,11 +311,11 @@ def _write_mp4(out: Path, frames: Iterator[np.ndarray], width: int, height: int,
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """`python -m sim.replay TAKE.npz OUT.gif`: render in a process of its own.
+    """`python -m palro_sim.replay TAKE.npz OUT.gif`: render in a process of its own.
 
     TAKE.npz holds `positions` (T, N) rad, `times` (T,) s, and the robot's
     `urdf` text and joint `names`; a caller that must keep its own timing
-    (the demo, while the robot performs) hands the rendering over this way.
+    (the take, while the robot performs) hands the rendering over this way.
     """
     import argparse
 

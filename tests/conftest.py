@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-PALRO = [sys.executable, "-m", "cli.main"]
+PALRO = [sys.executable, "-m", "palro_cli.main"]
 
 
 def free_port() -> int:

@@ -60,15 +60,20 @@ with zenoh.open(conf) as session:
         cond.wait_for(lambda: "state" in latest, timeout=5)
     start = list(latest["state"].position)
 
-    def mode(value):
-        rep = list(session.get("palro/r1/mode", payload=robot_pb2.ModeRequest(mode=value).SerializeToString(),
-                               encoding=ENC + "ModeRequest", timeout=5))
+    def mode(value=None):
+        # Setting is `mode/set` (a ModeRequest); reading is `mode/get` (no payload).
+        if value is None:
+            rep = list(session.get("palro/r1/mode/get", timeout=5))
+        else:
+            rep = list(session.get("palro/r1/mode/set", payload=robot_pb2.ModeRequest(mode=value).SerializeToString(),
+                                   encoding=ENC + "ModeRequest", timeout=5))
         out = robot_pb2.ModeReply()
         out.ParseFromString(rep[0].ok.payload.to_bytes())
         return out.mode
 
     # 3. Follow, and move one arm joint.
     report["mode_set"] = mode(robot_pb2.MODE_FOLLOW)
+    report["mode_read"] = mode()
     pub = session.declare_publisher("palro/r1/joints/target", encoding=ENC + "JointTarget",
                                     priority=zenoh.Priority.REAL_TIME,
                                     congestion_control=zenoh.CongestionControl.DROP, express=True)

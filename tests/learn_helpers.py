@@ -1,4 +1,4 @@
-"""Shared by the learn/act tests: demos put into a recorder without waiting
+"""Shared by the learn/act tests: takes put into a recorder without waiting
 for a real-time recording (the recorder's own tests cover recording)."""
 
 from __future__ import annotations
@@ -7,19 +7,19 @@ from __future__ import annotations
 import numpy as np
 
 from palro_svc import bus
-from palro_svc.robot import JOINT_NAMES
+from palro_svc.robot.model import JOINT_NAMES
 from tests.conftest import ROOT, wait_for
 
 
-def put_choreo_demos(stack, names: list[str], seconds: float = 0.0, rate_hz: float = 100.0) -> None:
-    """Sample shipped choreographies at `rate_hz` and store them as demos."""
-    from palro_svc import choreo
-    from palro_svc.demos_client import DemosClient
-    from sim.humanoid import load_model
+def put_choreo_takes(stack, names: list[str], seconds: float = 0.0, rate_hz: float = 100.0) -> None:
+    """Sample shipped choreographies at `rate_hz` and store them as takes."""
+    from palro_svc.recorder import choreo
+    from palro_svc.recorder.client import TakesClient
+    from palro_sim.humanoid import load_model
 
     model = load_model()
     with bus.open_session(stack.bus_config()) as s:
-        client = DemosClient(s, "r1")
+        client = TakesClient(s, "r1")
         for name in names:
             ch = choreo.load(ROOT / "choreo" / f"{name}.toml", home=model.home)
             duration = min(ch.duration, seconds) if seconds else ch.duration
@@ -39,8 +39,8 @@ def start_learning_stack(stack, *commands: str) -> None:
                  60, 0.2, f"{services} alive")
 
 
-def train(stack, demos, *extra, iterations: int = 200):
-    r = stack.run("train", *demos, "--iterations", str(iterations), *extra, timeout=240)
+def train(stack, takes, *extra, iterations: int = 200):
+    r = stack.run("train", *takes, "--iterations", str(iterations), *extra, timeout=240)
     assert r.returncode == 0, r.stdout + r.stderr
-    model_id = r.stdout.split("model ")[1].split(":")[0].strip()
+    model_id = r.stdout.split("model ")[1].split(":")[0].split()[0]  # "model ID (NAME):"
     return model_id

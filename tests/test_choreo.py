@@ -14,10 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from palro_svc import choreo
+from palro_svc.recorder import choreo
 from palro_svc.errors import BadRequest
-from palro_svc.robot import JOINT_NAMES
-from palro_svc.safety import SafetyFilter
+from palro_svc.robot.model import JOINT_NAMES
+from palro_svc.robot.safety import SafetyFilter
 
 ROOT = Path(__file__).resolve().parent.parent
 SHIPPED = sorted((ROOT / "choreo").glob("*.toml"))
@@ -40,7 +40,7 @@ def idx(name: str) -> int:
 
 @pytest.fixture(scope="module")
 def model():
-    from sim.humanoid import load_model
+    from palro_sim.humanoid import load_model
 
     return load_model()
 
@@ -147,7 +147,7 @@ def test_both_gives_the_mirror_image_under_the_urdf_sign_convention():
     """both.<x> sets equal values; that is a mirror image only if each right
     axis is the left axis reflected through the sagittal plane (x, -y, z for
     a position, so (-ax, ay, -az) for a rotation axis)."""
-    from sim.humanoid import robot_table
+    from palro_sim.humanoid import robot_table
 
     axes = {j.name: j.axis for j in robot_table()[1]}
     for pair in choreo.PAIRS:
@@ -265,7 +265,7 @@ def test_experiment_one_behaviours_are_far_apart_in_joint_space(model):
 # -- physics: played into the free-standing emulator ------------------------------
 def play(path: Path, model) -> tuple[float, float]:
     """Tracking RMSE over the moved joints (rad) and the max torso tilt (rad)."""
-    from sim.pybullet_backend import PyBulletBackend
+    from palro_sim.pybullet_backend import PyBulletBackend
 
     c = choreo.load(path, home=model.home)
     with PyBulletBackend(model) as backend:

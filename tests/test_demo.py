@@ -41,8 +41,8 @@ def demo_env(tmp_path):
 def test_demo_runs_to_the_end_and_stops_everything(tmp_path):
     out = tmp_path / "report"
     r = subprocess.run(
-        [sys.executable, "-m", "cli.main", "demo", "--out", str(out), "--iterations", "200",
-         "--seconds-per-demo", "2"],
+        [sys.executable, "-m", "palro_cli.main", "demo", "--out", str(out), "--iterations", "200",
+         "--seconds-per-take", "2"],
         cwd=ROOT, env=demo_env(tmp_path), capture_output=True, text=True, timeout=380,
     )
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
@@ -61,7 +61,7 @@ def test_demo_runs_to_the_end_and_stops_everything(tmp_path):
     assert facts["facts"]["dance_upright"], facts["facts"]
     assert all(row["upright"] for row in facts["rows"]), facts["rows"]
     pids = started_pids(out)
-    assert len(pids) == 5  # router, sim, recorder, trainer, generator
+    assert len(pids) == 7  # router, sim, recorder, trainer, generator, coordinator, instructor
     time.sleep(0.5)
     assert not [p for p in pids if alive(p)], "the demo left processes behind"
 
@@ -70,18 +70,18 @@ def test_demo_runs_to_the_end_and_stops_everything(tmp_path):
 def test_ctrl_c_stops_every_process_the_demo_started(tmp_path):
     out = tmp_path / "report"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "cli.main", "demo", "--out", str(out), "--iterations", "200"],
+        [sys.executable, "-m", "palro_cli.main", "demo", "--out", str(out), "--iterations", "200"],
         cwd=ROOT, env=demo_env(tmp_path), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         start_new_session=True,
     )
     deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and len(started_pids(out)) < 5:
+    while time.monotonic() < deadline and len(started_pids(out)) < 6:
         time.sleep(0.2)
     time.sleep(3.0)  # in the middle of recording
     os.killpg(proc.pid, signal.SIGINT)
     proc.wait(40)
     pids = started_pids(out)
-    assert len(pids) == 5
+    assert len(pids) == 6  # the instructor starts only after training
     time.sleep(0.5)
     assert not [p for p in pids if alive(p)], "Ctrl-C left processes behind"
     assert proc.returncode != 0
@@ -93,16 +93,16 @@ def test_palro_up_runs_a_local_stack_and_sigterm_stops_all_of_it(tmp_path):
 
     port = free_port()
     env = demo_env(tmp_path)
-    proc = subprocess.Popen([sys.executable, "-m", "cli.main", "up", "--port", str(port)], cwd=ROOT, env=env,
+    proc = subprocess.Popen([sys.executable, "-m", "palro_cli.main", "up", "--port", str(port)], cwd=ROOT, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
     logs = tmp_path / "data" / "logs"
     wait_for(lambda: (logs / "pids.txt").exists() and len((logs / "pids.txt").read_text().split("\n")) > 5,
              60, 0.2, "five processes started")
-    r = subprocess.run([sys.executable, "-m", "cli.main", "status", "--once", "-e", f"tcp/127.0.0.1:{port}"],
+    r = subprocess.run([sys.executable, "-m", "palro_cli.main", "status", "--once", "-e", f"tcp/127.0.0.1:{port}"],
                        cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
     assert r.returncode == 0
     time.sleep(5)
-    r = subprocess.run([sys.executable, "-m", "cli.main", "status", "--once", "-e", f"tcp/127.0.0.1:{port}"],
+    r = subprocess.run([sys.executable, "-m", "palro_cli.main", "status", "--once", "-e", f"tcp/127.0.0.1:{port}"],
                        cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
     for service in ("router", "sim", "recorder", "trainer", "generator"):
         assert service in r.stdout, r.stdout

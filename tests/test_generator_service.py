@@ -8,10 +8,10 @@ import pytest
 from palro.v1 import generator_pb2, robot_pb2
 from palro_svc import bus
 from palro_svc.errors import RemoteError
-from palro_svc.keys import RobotKeys
-from palro_svc.robot_client import RobotClient
+from palro_svc.bus.keys import RobotKeys
+from palro_svc.robot.client import RobotClient
 from tests.conftest import Stack, wait_for
-from tests.learn_helpers import put_choreo_demos, start_learning_stack, train
+from tests.learn_helpers import put_choreo_takes, start_learning_stack, train
 
 EXP1 = ["exp1_a_turn_left_shake_hands", "exp1_d_raise_left_hand_pose"]
 EXP2 = ["exp2_b_raise_both_hands", "exp2_c_handclap"]
@@ -24,7 +24,7 @@ def learned(tmp_path_factory):
     stack = Stack(tmp_path_factory.mktemp("gen"))
     try:
         start_learning_stack(stack, "sim", "recorder", "trainer")
-        put_choreo_demos(stack, EXP1 + EXP2, seconds=3.0)
+        put_choreo_takes(stack, EXP1 + EXP2, seconds=3.0)
         exp2 = train(stack, EXP2, "--preset", "exp2", iterations=300)
         exp1 = train(stack, EXP1, iterations=300)
         start_learning_stack(stack, "generator --rate 100")
@@ -66,7 +66,7 @@ def test_a_primitive_plays_and_the_robot_follows(learned):
         assert rep.primitives == ["exp1_d_raise_left_hand_pose"] and rep.duration_s > 2.0
         wait_finished(s, rep.play_id)
         end = np.array(robot.wait_state().position)
-        # The left hand went up (shoulder pitch negative), as in the demo.
+        # The left hand went up (shoulder pitch negative), as in the take.
         j = model.index("l_shoulder_pitch")
         assert end[j] < start[j] - 1.0
         assert robot.mode() == "hold"
@@ -122,13 +122,16 @@ def test_a_new_play_replaces_or_queues_as_asked(learned):
 @pytest.mark.timeout(120)
 def test_bad_requests_are_refused_and_the_generator_keeps_serving(learned):
     exp1 = learned.models["exp1"]
+    from palro_svc.trainer.models import fetch_model
+
     with bus.open_session(learned.bus_config()) as s:
+        n_pb = fetch_model(s, exp1).net.cfg.n_pb  # the PB dimension is the model's (config n_pb)
         for kw, words in [
             (dict(model_id=exp1, primitives=["nope"]), "no primitive"),
             (dict(model_id="m9999-x", primitives=["1"]), "no model"),
             (dict(model_id=exp1, primitives=["1"], teacher_ratio=1.5), "outside [0, 1]"),
-            (dict(model_id=exp1, pb=[0.5, 0.5, 0.5]), "2 finite values"),
-            (dict(model_id=exp1, pb=[0.5, float("nan")]), "finite"),
+            (dict(model_id=exp1, pb=[0.5] * (n_pb + 1)), f"{n_pb} values"),
+            (dict(model_id=exp1, pb=[0.5] * (n_pb - 1) + [float("nan")]), "finite"),
             (dict(model_id=exp1), "either primitives"),
         ]:
             with pytest.raises(RemoteError) as e:
@@ -136,7 +139,7 @@ def test_bad_requests_are_refused_and_the_generator_keeps_serving(learned):
             assert words in str(e.value), (kw, str(e.value))
         replies = list(s.get(KEYS.generator("play"), payload=b"\x12\xff", timeout=10))
         assert replies and replies[0].err is not None
-        rep = play(s, model_id=exp1, pb=[0.3, 0.7], steps=20)  # a raw PB vector plays
+        rep = play(s, model_id=exp1, pb=[0.3, 0.7] * (n_pb // 2) + [0.5] * (n_pb % 2), steps=20)  # a raw PB plays
         wait_finished(s, rep.play_id)
     r = learned.run("act", "nope", "--model", exp1)
     assert r.returncode == 1 and "no primitive" in r.stderr and "Traceback" not in r.stderr
@@ -162,3 +165,6 @@ def test_act_compare_reports_tracking_and_upright(learned):
     assert r.returncode == 0, r.stdout + r.stderr
     assert "exp1_a_turn_left_shake_hands" in r.stdout and "exp1_d_raise_left_hand_pose" in r.stdout
     assert "stayed upright" in r.stdout
+    # Which model played, with its primitives; the result on a line of its own.
+    assert f"model {learned.models['exp1']}" in r.stdout and "primitives 1 exp1_" in r.stdout
+    assert "queueddone" not in r.stdout and any(ln.startswith("done; ") for ln in r.stdout.splitlines())

@@ -13,11 +13,13 @@ from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
 from palro.v1 import common_pb2, recorder_pb2
-from palro_svc import bus, choreo, demo_io
-from palro_svc.demos_client import DemosClient
+from palro_svc import bus
+from palro_svc.recorder import choreo
+from palro_svc.recorder import csv_io as csv_io
+from palro_svc.recorder.client import TakesClient
 from palro_svc.errors import Conflict
-from palro_svc.keys import RobotKeys
-from palro_svc.robot import JOINT_NAMES
+from palro_svc.bus.keys import RobotKeys
+from palro_svc.robot.model import JOINT_NAMES
 from tests.conftest import ROOT, Stack, wait_for
 
 CHOREOS = sorted((ROOT / "choreo").glob("exp*.toml"))
@@ -31,7 +33,7 @@ def wait_alive(stack, service, timeout=30.0):
 
 
 def store_dir(stack) -> Path:
-    return Path(stack.env["PALRO_DATA"]) / "r1" / "demos"
+    return Path(stack.env["PALRO_DATA"]) / "r1" / "takes"
 
 
 @pytest.fixture(scope="module")
@@ -68,7 +70,7 @@ def test_each_shipped_choreography_records_all_20_joints_at_the_state_rate(live,
         with open(store_dir(live) / f"{name}.mcap", "rb") as f:
             reader = make_reader(f, decoder_factories=[DecoderFactory()])
             msgs = [(s.name, c.topic, m) for s, c, _, m in reader.iter_decoded_messages()]
-            meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}["palro.demo"]
+            meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}["palro.take"]
         assert {(s, t) for s, t, _ in msgs} == {("palro.v1.JointState", "palro/r1/joints/state")}
         assert all(len(m.position) == 20 for _, _, m in msgs)
         stamps = np.array([m.stamp_ns for _, _, m in msgs], dtype=np.int64)
@@ -90,17 +92,17 @@ def test_each_shipped_choreography_records_all_20_joints_at_the_state_rate(live,
 GETTER = """
 import sys, numpy as np
 from palro_svc import bus
-from palro_svc.demos_client import DemosClient
+from palro_svc.recorder.client import TakesClient
 with bus.open_session(bus.BusConfig(mode="client", connect=[sys.argv[1]])) as s:
-    c = DemosClient(s, "r1")
-    demos = {m.name: c.get(m.name) for m in c.list()}
-np.savez(sys.argv[2], **{n: d.positions for n, d in demos.items()},
-         **{n + ".t": d.times for n, d in demos.items()})
+    c = TakesClient(s, "r1")
+    takes = {m.name: c.get(m.name) for m in c.list()}
+np.savez(sys.argv[2], **{n: d.positions for n, d in takes.items()},
+         **{n + ".t": d.times for n, d in takes.items()})
 """
 
 
 @pytest.mark.timeout(120)
-def test_a_separate_process_gets_every_demo_with_the_numbers_of_its_csv_export(live, recorded, tmp_path):
+def test_a_separate_process_gets_every_take_with_the_numbers_of_its_csv_export(live, recorded, tmp_path):
     out = tmp_path / "got.npz"
     r = subprocess.run([sys.executable, "-c", GETTER, live.endpoint, str(out)], env=live.env, cwd=ROOT,
                        capture_output=True, text=True, timeout=60)
@@ -109,39 +111,39 @@ def test_a_separate_process_gets_every_demo_with_the_numbers_of_its_csv_export(l
     assert set(recorded) <= set(got.files)
     for name in recorded:
         csv = tmp_path / f"{name}.csv"
-        r = live.run("demos", "export", name, "-o", str(csv))
+        r = live.run("takes", "export", name, "-o", str(csv))
         assert r.returncode == 0, r.stderr
-        table = demo_io.read_csv(csv)
+        table = csv_io.read_csv(csv)
         assert np.array_equal(table.positions, got[name]), name  # the very same doubles
         assert np.array_equal(table.times, got[name + ".t"]), name
     deg = tmp_path / "deg.csv"
-    assert live.run("demos", "export", name, "-o", str(deg), "--degrees").returncode == 0
-    np.testing.assert_allclose(demo_io.read_csv(deg, degrees=True).positions, got[name], atol=1e-12)
+    assert live.run("takes", "export", name, "-o", str(deg), "--degrees").returncode == 0
+    np.testing.assert_allclose(csv_io.read_csv(deg, degrees=True).positions, got[name], atol=1e-12)
 
 
 @pytest.mark.timeout(120)
 def test_catalogue_from_other_processes_list_show_rename_delete_plot(live, recorded, tmp_path):
-    r = live.run("demos", "list", "--json")
+    r = live.run("takes", "list", "--json")
     assert r.returncode == 0, r.stderr
     listed = {json.loads(line)["name"]: json.loads(line) for line in r.stdout.splitlines()}
     assert set(recorded) <= set(listed) and listed[next(iter(recorded))]["samples"] > 500
-    r = live.run("demos", "list")
+    r = live.run("takes", "list")
     assert r.returncode == 0 and "exp1_a" in r.stdout
     first = next(iter(recorded))
-    r = live.run("demos", "show", first)
+    r = live.run("takes", "show", first)
     assert r.returncode == 0 and "keyframes" in r.stdout and "l_shoulder_pitch" in r.stdout
     png = tmp_path / "fig4.png"
-    r = live.run("demos", "plot", first, "-o", str(png))
+    r = live.run("takes", "plot", first, "-o", str(png))
     assert r.returncode == 0 and png.read_bytes()[:4] == b"\x89PNG", r.stderr
 
     # A taken name is refused and changes nothing; then rename, rename back, delete a copy.
     second = list(recorded)[1]
-    r = live.run("demos", "mv", first, second)
+    r = live.run("takes", "mv", first, second)
     assert r.returncode == 1 and "exists" in r.stderr and len(r.stderr.strip().splitlines()) == 1
-    r = live.run("demos", "mv", first, "renamed-1")
+    r = live.run("takes", "mv", first, "renamed-1")
     assert r.returncode == 0, r.stderr
     with bus.open_session(live.bus_config()) as s:
-        c = DemosClient(s, "r1")
+        c = TakesClient(s, "r1")
         values = c.get("renamed-1").positions
         names = {m.name for m in c.list()}
         assert "renamed-1" in names and first not in names
@@ -154,10 +156,10 @@ def test_catalogue_from_other_processes_list_show_rename_delete_plot(live, recor
         c.put(d)
         with pytest.raises(Conflict):
             c.put(d)
-    r = live.run("demos", "rm", "copy")
+    r = live.run("takes", "rm", "copy")
     assert r.returncode == 0 and not (store_dir(live) / "copy.mcap").exists()
-    r = live.run("demos", "rm", "copy")
-    assert r.returncode == 1 and "no demo named 'copy'" in r.stderr
+    r = live.run("takes", "rm", "copy")
+    assert r.returncode == 1 and "no take named 'copy'" in r.stderr
 
 
 @pytest.mark.timeout(90)
@@ -166,7 +168,7 @@ def test_bad_names_duplicates_and_bad_csv_are_refused_and_leave_nothing(live, re
     first = next(iter(recorded))
     for bad in ["../x", "a b", "", ".x"]:
         r = live.run("teach", "record", bad, "--choreo", str(recorded[first]))
-        assert r.returncode == 1 and "invalid demo name" in r.stderr, (bad, r.stderr)
+        assert r.returncode == 1 and "invalid take name" in r.stderr, (bad, r.stderr)
         assert "Traceback" not in r.stderr
     r = live.run("teach", "record", first, "--choreo", str(recorded[first]))
     assert r.returncode == 1 and "exists" in r.stderr, r.stderr
@@ -174,22 +176,22 @@ def test_bad_names_duplicates_and_bad_csv_are_refused_and_leave_nothing(live, re
     lines[3] = lines[3].replace("0.1", "x", 1)
     bad_csv = tmp_path / "bad.csv"
     bad_csv.write_text("\n".join(lines) + "\n")
-    r = live.run("demos", "import", str(bad_csv))
+    r = live.run("takes", "import", str(bad_csv))
     assert r.returncode == 1 and "line 4, column 2: 'x' is not a number (head_pan)" in r.stderr, r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
     assert sorted(p.name for p in store_dir(live).iterdir()) == before
 
     good = tmp_path / "good.csv"
     good.write_text("\n".join(lines[:3] + lines[4:]) + "\n")
-    r = live.run("demos", "import", str(good), "--name", "imported", "--degrees")
+    r = live.run("takes", "import", str(good), "--name", "imported", "--degrees")
     assert r.returncode == 0, r.stderr
-    r = live.run("demos", "import", str(good), "--name", "imported")
+    r = live.run("takes", "import", str(good), "--name", "imported")
     assert r.returncode == 1 and "exists" in r.stderr
     with bus.open_session(live.bus_config()) as s:
-        d = DemosClient(s, "r1").get("imported")
+        d = TakesClient(s, "r1").get("imported")
         assert d.meta.method == recorder_pb2.TEACH_METHOD_IMPORT and "too_short" in d.meta.flags
         np.testing.assert_allclose(d.positions, np.radians(0.1))
-        DemosClient(s, "r1").delete("imported")
+        TakesClient(s, "r1").delete("imported")
 
 
 def raw_query(session, key, payload: bytes):
@@ -203,8 +205,8 @@ def raw_query(session, key, payload: bytes):
 @pytest.mark.timeout(60)
 def test_malformed_requests_get_error_replies_and_the_recorder_keeps_serving(live):
     garbage = b"\xff\xff\xff\xff\x0f not protobuf"
-    keys = [KEYS.recorder_start, KEYS.recorder_stop, KEYS.demos("get"), KEYS.demos("delete"),
-            KEYS.demos("rename"), KEYS.demos("put")]
+    keys = [KEYS.recorder_start, KEYS.recorder_stop, KEYS.takes("get"), KEYS.takes("delete"),
+            KEYS.takes("rename"), KEYS.takes("put")]
     with bus.open_session(live.bus_config()) as s:
         for key in keys:
             for _ in range(20):
@@ -214,17 +216,17 @@ def test_malformed_requests_get_error_replies_and_the_recorder_keeps_serving(liv
             (KEYS.recorder_start, recorder_pb2.StartRecording(name="../etc"), "bad_request"),
             (KEYS.recorder_start, recorder_pb2.StartRecording(name="ok", max_duration_s=-1), "bad_request"),
             (KEYS.recorder_stop, recorder_pb2.StopRecording(), "conflict"),
-            (KEYS.demos("get"), recorder_pb2.DemoRef(name="missing"), "not_found"),
-            (KEYS.demos("get"), recorder_pb2.DemoRef(name="a/../../b"), "bad_request"),
-            (KEYS.demos("put"), recorder_pb2.PutDemo(demo=recorder_pb2.Demonstration(
-                meta=recorder_pb2.DemoMeta(name="p", joint_names=["a"]), stamp_ns=[1, 2], position=[0.0])),
+            (KEYS.takes("get"), recorder_pb2.TakeRef(name="missing"), "not_found"),
+            (KEYS.takes("get"), recorder_pb2.TakeRef(name="a/../../b"), "bad_request"),
+            (KEYS.takes("put"), recorder_pb2.PutTake(take=recorder_pb2.Take(
+                meta=recorder_pb2.TakeMeta(name="p", joint_names=["a"]), stamp_ns=[1, 2], position=[0.0])),
              "bad_request"),
         ]
         for key, msg, code in bad:
             kind, err = raw_query(s, key, msg.SerializeToString())
             assert kind == "err" and err.code == code, (key, msg, err)
-        kind, payload = raw_query(s, KEYS.demos("list"), b"")
-        assert kind == "ok" and len(recorder_pb2.DemoList.FromString(payload).demos) >= 1
+        kind, payload = raw_query(s, KEYS.takes("list"), b"")
+        assert kind == "ok" and len(recorder_pb2.TakeList.FromString(payload).takes) >= 1
         assert not recorder_pb2.RecorderStatus.FromString(raw_query(s, KEYS.recorder_status, b"")[1]).recording
     [recorder] = [svc for svc in live.services if svc.args[0] == "recorder"]
     assert recorder.proc.poll() is None and "refused bad_request" in recorder.log

@@ -10,9 +10,9 @@ import pytest
 
 from palro.v1 import recorder_pb2, robot_pb2
 from palro_svc import bus
-from palro_svc.demos_client import DemosClient, RecorderClient
-from palro_svc.keys import RobotKeys
-from palro_svc.robot import JOINT_NAMES
+from palro_svc.recorder.client import TakesClient, RecorderClient
+from palro_svc.bus.keys import RobotKeys
+from palro_svc.robot.model import JOINT_NAMES
 from tests.conftest import PALRO, ROOT, wait_for
 from tests.test_recorder import store_dir, wait_alive
 
@@ -30,12 +30,12 @@ def take(rc, name, seconds):
 
 
 @pytest.mark.timeout(120)
-def test_kill_9_mid_recording_keeps_every_earlier_demo_and_recovers_the_partial_one(stack):
+def test_kill_9_mid_recording_keeps_every_earlier_take_and_recovers_the_partial_one(stack):
     stack.start("sim", "--fixed-base", name="sim")
     wait_alive(stack, "sim")
     rec = start_recorder(stack)
     with bus.open_session(stack.bus_config()) as s:
-        rc, dc = RecorderClient(s, "r1"), DemosClient(s, "r1")
+        rc, dc = RecorderClient(s, "r1"), TakesClient(s, "r1")
         for name in ("before-1", "before-2"):
             assert take(rc, name, 0.6).samples > 40
         files = {p.name: p.read_bytes() for p in store_dir(stack).glob("*.mcap")}
@@ -86,7 +86,7 @@ def test_sigterm_mid_recording_commits_the_take_and_exits_within_5s(stack):
         rec.proc.wait(5)
         assert time.monotonic() - t0 < 5 and rec.proc.returncode == 0, rec.log
         start_recorder(stack)
-        [m] = DemosClient(s, "r1").list()
+        [m] = TakesClient(s, "r1").list()
         assert m.name == "cut-short" and m.complete and "interrupted" in m.flags and m.samples > 50
 
 
@@ -103,7 +103,7 @@ def test_a_hand_taught_take_with_keys_from_a_pipe_records_what_the_hand_did(stac
     try:
         with bus.open_session(stack.bus_config()) as s:
             rc = RecorderClient(s, "r1")
-            from palro_svc.robot_client import RobotClient
+            from palro_svc.robot.client import RobotClient
 
             robot = RobotClient(s, "r1", "test")
             wait_for(lambda: robot.mode() == "teach", 20, 0.1, "teach mode")
@@ -134,7 +134,7 @@ def test_a_hand_taught_take_with_keys_from_a_pipe_records_what_the_hand_did(stac
             assert proc.returncode == 0, err.decode()
             assert b"saved by-hand" in out
             assert robot.mode() == "hold"
-            d = DemosClient(s, "r1").get("by-hand")
+            d = TakesClient(s, "r1").get("by-hand")
             guide.undeclare()
             robot.close()
         assert d.meta.method == recorder_pb2.TEACH_METHOD_KINESTHETIC and d.meta.notes == "left arm up"

@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 from PIL import Image, ImageSequence
 
-from palro_svc.backend import RenderUnsupported
-from sim import humanoid
-from sim.replay import frame_times, interpolate, render_animation, render_still, standing_height
+from palro_svc.robot.backend import RenderUnsupported
+from palro_sim import humanoid
+from palro_sim.replay import frame_times, interpolate, render_animation, render_still, standing_height
 
 W, H = 160, 120  # small frames keep the tests quick; the code path is the same
 HAS_FFMPEG = importlib.util.find_spec("imageio_ffmpeg") is not None

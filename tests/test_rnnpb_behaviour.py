@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from palro_svc.rnnpb.config import CLOSED_LOOP_HOLD, config_from_preset
-from palro_svc.rnnpb.data import EXP2_JOINTS, PALRO_JOINTS, resample, standin_scaling, synthetic_demo
+from palro_svc.rnnpb.data import EXP2_JOINTS, PALRO_JOINTS, resample
+from synthetic_motions import standin_scaling, synthetic_take
 from palro_svc.rnnpb.generate import generate, rollout_rmse, variance_kept
 from palro_svc.rnnpb.recognize import amplitude, recognize, time_warp
 from palro_svc.rnnpb.store_format import TrainedRNNPB
@@ -15,8 +16,8 @@ from palro_svc.rnnpb.train import Trainer
 SC = standin_scaling(EXP2_JOINTS)
 
 
-def demos(names, duration=4.0):
-    return [SC.to_net(SC.pick(resample(*synthetic_demo(n, duration)))) for n in names]
+def takes(names, duration=4.0):
+    return [SC.to_net(SC.pick(resample(*synthetic_take(n, duration)))) for n in names]
 
 
 @pytest.fixture(scope="module")
@@ -24,15 +25,16 @@ def reach_models():
     """Two reaching motions (no sustained oscillation) on the 8 Exp II joints,
     trained closed loop (default) and teacher forced (the paper's setting)."""
     names = ["raise_two_hands", "raise_left_pose"]
-    ds = demos(names)
-    cl = Trainer(config_from_preset("exp2", max_iters=2000), ds, names)
+    ds = takes(names)
+    cl = Trainer(config_from_preset("exp2", max_iters=1000), ds, names)
     cl.run()
-    tf = Trainer(config_from_preset("exp2", max_iters=700, closed_loop="none", pb_time_varying=True), ds, names)
+    tf = Trainer(config_from_preset("exp2", cell="elman", max_iters=700, closed_loop="none", pb_time_varying=True),
+                 ds, names)
     tf.run()
     return names, ds, cl, tf
 
 
-@pytest.mark.timeout(60)
+@pytest.mark.timeout(240)  # the fixture trains two models; the 2 cores are shared
 def test_closed_loop_generation_keeps_quality_and_variance(reach_models):
     names, ds, cl, _ = reach_models
     pb = cl.pb_vectors()
@@ -57,8 +59,8 @@ def test_closed_loop_does_not_collapse_on_an_oscillation():
     training damps it into a static pose (min per-joint variance kept ~0.4); the opt-in
     CLOSED_LOOP_HOLD recipe keeps it (~1.0). Fails if r = 0 generation collapses."""
     names = ["shake_hand"]
-    ds = demos(names)
-    tr = Trainer(config_from_preset("exp2", max_iters=1500, **CLOSED_LOOP_HOLD), ds, names)
+    ds = takes(names)
+    tr = Trainer(config_from_preset("exp2", cell="elman", max_iters=1500, **CLOSED_LOOP_HOLD), ds, names)
     tr.run()
     pb, d = tr.pb_vectors()[0], ds[0]
     r03, r0 = rollout_rmse(tr.model, pb, d, 0.3), rollout_rmse(tr.model, pb, d, 0.0)
@@ -70,9 +72,9 @@ def test_closed_loop_does_not_collapse_on_an_oscillation():
 @pytest.fixture(scope="module")
 def exp2_model():
     names = ["shake_hand", "raise_two_hands", "handclap"]
-    tr = Trainer(config_from_preset("exp2", max_iters=600), demos(names), names)
+    tr = Trainer(config_from_preset("exp2", max_iters=600), takes(names), names)
     tr.run()
-    return names, demos(names), TrainedRNNPB.from_bytes(tr.export(scaling=SC).to_bytes())
+    return names, takes(names), TrainedRNNPB.from_bytes(tr.export(scaling=SC).to_bytes())
 
 
 @pytest.mark.timeout(60)
@@ -89,9 +91,9 @@ def test_recognition_names_noisy_warped_and_scaled_variants(exp2_model):
 @pytest.mark.timeout(60)
 def test_recognition_rejects_an_unrelated_motion_and_reads_raw_20_joint_input(exp2_model):
     names, ds, tm = exp2_model
-    squat = SC.to_net(SC.pick(resample(*synthetic_demo("squat", 4.0))))
+    squat = SC.to_net(SC.pick(resample(*synthetic_take("squat", 4.0))))
     r = recognize(tm, squat)
     assert r.name == "unknown" and r.confidence == 0.0, r
-    # the same demo as raw radians over all 20 joints: picked and scaled by the stored scaling
-    _, raw20 = synthetic_demo("handclap", 4.0, rate_hz=10.0)
+    # the same take as raw radians over all 20 joints: picked and scaled by the stored scaling
+    _, raw20 = synthetic_take("handclap", 4.0, rate_hz=10.0)
     assert recognize(tm, raw20, raw=True, full_names=PALRO_JOINTS).name == "handclap"

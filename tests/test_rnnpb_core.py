@@ -9,8 +9,8 @@ import pytest
 import torch
 
 from palro_svc.rnnpb.config import PRESETS, RNNPBConfig, config_from_preset, paper_faithful
-from palro_svc.rnnpb.data import (EXP2_JOINTS, PALRO_JOINTS, SYNTHETIC_EXP2, JointScaling, resample, standin_scaling,
-                                  synthetic_demo)
+from palro_svc.rnnpb.data import EXP2_JOINTS, PALRO_JOINTS, JointScaling, resample
+from synthetic_motions import SYNTHETIC_EXP2, standin_scaling, synthetic_take
 from palro_svc.rnnpb.errors import RNNPBError
 from palro_svc.rnnpb.generate import generate
 from palro_svc.rnnpb.model import PARAM_NAMES, RNNPB
@@ -23,16 +23,16 @@ TABLE3 = dict(n_in=8, n_hidden=20, n_pb=2, n_context=30, beta=0.01, eta1=0.1, et
               alpha=2.0, alpha_pb=5.0)
 
 
-def exp2_demos(duration=4.0):
+def exp2_takes(duration=4.0):
     sc = standin_scaling(EXP2_JOINTS)
     names = list(SYNTHETIC_EXP2)
-    return names, [sc.to_net(sc.pick(resample(*synthetic_demo(n, duration)))) for n in names], sc
+    return names, [sc.to_net(sc.pick(resample(*synthetic_take(n, duration)))) for n in names], sc
 
 
 @pytest.mark.timeout(10)
 @pytest.mark.parametrize("name,table", [("exp1", TABLE1), ("exp2", TABLE3)])
 def test_presets_equal_paper_tables(name, table):
-    cfg = config_from_preset(name)
+    cfg = config_from_preset(name, cell="elman")  # the Tables size the paper's cell (the GRU has P = 4)
     assert {k: getattr(cfg, k) for k in table} == table
     assert set(PRESETS[name]) == set(table)
 
@@ -193,14 +193,14 @@ def test_pb_update_is_eq5(momentum):
 
 
 def _trainer(**kw):
-    names, demos, _ = exp2_demos(3.0)
+    names, takes, _ = exp2_takes(3.0)
     cfg = config_from_preset("exp2", max_iters=40, **kw)
-    return Trainer(cfg, demos, names)
+    return Trainer(cfg, takes, names)
 
 
 @pytest.mark.timeout(30)
-@pytest.mark.parametrize("mode", [dict(), dict(optimizer="paper", closed_loop="none")])
-def test_training_is_deterministic_and_resumes_exactly(mode):
+@pytest.mark.parametrize("mode", [dict(cell="elman"), dict(optimizer="paper", closed_loop="none")])
+def test_training_is_deterministic_and_resumes_exactly(mode):  # the GRU's: tests/test_rnnpb_gru.py
     a, b = _trainer(**mode), _trainer(**mode)
     ca = [a.step() for _ in range(20)]
     cb = [b.step() for _ in range(20)]
@@ -210,11 +210,13 @@ def test_training_is_deterministic_and_resumes_exactly(mode):
     c = _trainer(**mode)
     c.load_state_dict(sd)  # a fresh trainer resumed from the checkpoint
     assert [c.step() for _ in range(10)] == later_a
-    assert torch.equal(c.u, a.u) and all(torch.equal(getattr(c.model, n), getattr(a.model, n)) for n in PARAM_NAMES)
+    assert torch.equal(c.u.detach(), a.u.detach())
+    assert all(torch.equal(p, q) for p, q in zip(c.model.state_dict().values(), a.model.state_dict().values()))
 
 
 @pytest.mark.timeout(30)
-@pytest.mark.parametrize("mode", [dict(closed_loop="none"), dict(optimizer="paper", closed_loop="none", beta=0.5)])
+@pytest.mark.parametrize("mode", [dict(cell="elman", closed_loop="none"),
+                                  dict(optimizer="paper", closed_loop="none", beta=0.5)])
 def test_training_lowers_rmse(mode):
     tr = _trainer(**mode)
     first = tr.step()[1]
@@ -224,7 +226,7 @@ def test_training_lowers_rmse(mode):
 
 @pytest.mark.timeout(20)
 def test_model_bytes_round_trip_gives_identical_outputs():
-    names, demos, sc = exp2_demos(3.0)
+    names, takes, sc = exp2_takes(3.0)
     tr = _trainer()
     tr.run(20)
     tm = tr.export(scaling=sc, calibrate=False)

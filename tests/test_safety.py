@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from palro_svc.safety import SafetyFilter, TargetRejected, validate_target
+from palro_svc.robot.safety import SafetyFilter, TargetRejected, validate_target
 
 LOWER = np.array([-1.0, -0.5, 0.0])
 UPPER = np.array([1.0, 0.5, 2.0])

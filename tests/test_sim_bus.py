@@ -11,8 +11,8 @@ import pytest
 
 from palro.v1 import robot_pb2
 from palro_svc import bus
-from palro_svc.keys import RobotKeys
-from palro_svc.robot_client import RobotClient
+from palro_svc.bus.keys import RobotKeys
+from palro_svc.robot.client import RobotClient
 from tests.conftest import ROOT, wait_for
 
 

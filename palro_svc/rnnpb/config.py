@@ -15,6 +15,12 @@ from dataclasses import dataclass, fields
 from palro_svc.rnnpb.errors import RNNPBError
 
 
+# Upper bounds on the network's sizes and the training length (the paper's
+# networks are 20-30 units; these leave room for any real robot).
+MAX_SIZES = {"n_in": 1024, "n_hidden": 4096, "n_pb": 64, "n_context": 4096, "gru_hidden": 4096}
+MAX_ITERS = 1_000_000
+
+
 @dataclass(frozen=True)
 class RNNPBConfig:
     # --- network size (Table 1/3) ------------------------------------------
@@ -34,6 +40,22 @@ class RNNPBConfig:
     k1: float = 0.9  # k1: weight of the windowed back-propagated delta
     k2: float = 0.9  # k2: weight of the smoothness (discrete Laplacian) term
 
+    # --- the cell (docs/rnnpb.md) --------------------------------------------
+    # "gru" (default): a GRU with the PB as an input, trained free-running (rnnpb/gru.py);
+    # "elman": the paper's eqs. (2)-(4), trained by the fields below (paper_faithful() = Table 1/3).
+    cell: str = "gru"
+    gru_hidden: int = 64  # hidden units of the GRU (n_hidden / n_context size the Elman network)
+    gru_lr: float = 3e-3  # Adam step on the GRU weights
+    gru_lr_final: float = 3e-4  # cosine decay to this: lets a rollout that collapsed at the end of the ramp recover
+    pb_lr: float = 0.01  # Adam step on the PB internal values u (gru cell)
+    gru_ramp_frac: float = 0.3  # teacher ratio r of eq. (7) goes 1 -> gru_r_floor over this fraction of max_iters
+    gru_noise: float = 0.02  # std of Gaussian noise on the input (scaled units)
+    gru_loss_floor: float = 0.02  # loss weight 1/(std + floor)² per primitive and joint
+    gru_var_loss: float = 0.0  # weight of the rollout-variance term: mean over moving joints of log²(var(y)/var(take))
+    gru_r_floor: float = 0.4  # teacher ratio held after the ramp until gru_r_floor_end, then annealed to 0
+    gru_r_floor_end: float = 0.6  # fraction of max_iters where the held floor starts to anneal (to 0 at +0.25)
+    gru_select_every: int = 100  # > 0: every so many iterations after the ramp score the rollouts (r = 0, 0.3) of
+    #                              each take, keep the best-scoring weights (closed-loop fidelity, train.closed_loop_score)
     # --- our choices (the paper is silent) -----------------------------------
     bias: bool = True  # biases on hidden, output and context nodes
     learn_c0: bool = True  # initial context is one learned vector shared by all primitives
@@ -84,6 +106,15 @@ class RNNPBConfig:
             (self.l >= 0, "l must be >= 0"),
             (self.pb_momentum in ("iteration", "time"), "pb_momentum must be 'iteration' or 'time'"),
             (self.optimizer in ("paper", "adam"), "optimizer must be 'paper' or 'adam'"),
+            (self.cell in ("gru", "elman"), "cell must be 'gru' or 'elman'"),
+            (self.cell == "elman" or self.optimizer == "adam", "optimizer 'paper' trains the Elman cell only (cell='elman')"),
+            (self.gru_hidden > 0 and self.gru_lr > 0 and self.gru_lr_final > 0 and self.pb_lr > 0,
+             "gru_hidden, gru_lr, gru_lr_final and pb_lr must be > 0"),
+            (0.0 <= self.gru_ramp_frac <= 1.0, "gru_ramp_frac must be in [0, 1]"),
+            (self.gru_noise >= 0 and self.gru_loss_floor > 0, "gru_noise must be >= 0 and gru_loss_floor > 0"),
+            (self.gru_var_loss >= 0 and 0.0 <= self.gru_r_floor < 1.0 and 0.0 <= self.gru_r_floor_end <= 1.0,
+             "gru_var_loss must be >= 0, gru_r_floor in [0, 1), gru_r_floor_end in [0, 1]"),
+            (self.gru_select_every >= 0, "gru_select_every must be >= 0"),
             (self.closed_loop in ("none", "scheduled"), "closed_loop must be 'none' or 'scheduled'"),
             (all(0.0 <= v <= 1.0 for v in (self.r_train_start, self.r_train_hold, self.r_train_end)),
              "teacher ratios must be in [0, 1]"),
@@ -92,13 +123,23 @@ class RNNPBConfig:
             (self.io_norm in ("none", "data"), "io_norm must be 'none' or 'data'"),
             (self.io_norm_floor > 0, "io_norm_floor must be > 0"),
             (self.dtype in ("float32", "float64"), "dtype must be 'float32' or 'float64'"),
-            (self.max_iters > 0, "max_iters must be > 0"),
+            (0 < self.max_iters <= MAX_ITERS, f"max_iters must be within 1..{MAX_ITERS}, not {self.max_iters}"),
             (self.var_loss >= 0, "var_loss must be >= 0"),
         ]
         for ok, msg in checks:
             if not ok:
                 raise RNNPBError(f"RNNPBConfig: {msg}")
+        # Bounds, so that a typo (n_hidden=1000000000) is refused in one line
+        # instead of failing the job out of memory.
+        for name, cap in MAX_SIZES.items():
+            if getattr(self, name) > cap:
+                raise RNNPBError(f"RNNPBConfig: {name}={getattr(self, name)} is over its bound {cap}")
 
+
+# PB nodes of the GRU cell (the Elman cell keeps Table 1/3's P = 2). With α_pb = 5 the learned
+# PBs go to corners of [0, 1]^P: P = 2 has 4 corners, and 6 primitives put two on one PB
+# (measured: smallest PB gap 0.003, both primitives frozen); P = 4 has 16 (docs/rnnpb.md).
+GRU_N_PB = 4
 
 # Table 1 (Experiment I, 20 joints) and Table 3 (Experiment II, 8 joints).
 PRESETS: dict[str, dict] = {
@@ -110,7 +151,8 @@ PRESETS: dict[str, dict] = {
 
 # What "paper-faithful" means for the fields the paper leaves open: plain
 # gradient descent, teacher forcing, no noise, a PB per time step, eq.(5) unclipped.
-PAPER_FAITHFUL = dict(optimizer="paper", closed_loop="none", input_noise=0.0, pb_step_clip=0.0, pb_time_varying=True,
+PAPER_FAITHFUL = dict(cell="elman", n_pb=2, optimizer="paper", closed_loop="none", input_noise=0.0, pb_step_clip=0.0,
+                      pb_time_varying=True,
                       io_norm="none", var_loss=0.0)
 
 
@@ -146,7 +188,19 @@ def config_from_preset(name: str, **overrides) -> RNNPBConfig:
     """Preset "exp1" (Table 1) or "exp2" (Table 3) with overrides checked by name and type."""
     if name not in PRESETS:
         raise RNNPBError(f"unknown RNNPB preset {name!r}; known: {', '.join(PRESETS)}")
+    if overrides.get("optimizer") == "paper":  # gradient descent with β is the paper's, on the paper's cell
+        overrides.setdefault("cell", "elman")
+    if overrides.get("cell", RNNPBConfig.cell) == "gru":
+        overrides.setdefault("n_pb", GRU_N_PB)
     return make_config(PRESETS[name], **overrides)
+
+
+def stored_config(d: dict) -> RNNPBConfig:
+    """The config of a stored model or checkpoint. Blobs written before the GRU cell existed
+    have no "cell" field and are Elman networks: they load as such."""
+    d = dict(d)
+    d.setdefault("cell", "elman")
+    return make_config(d)
 
 
 def paper_faithful(cfg: RNNPBConfig, **overrides) -> RNNPBConfig:

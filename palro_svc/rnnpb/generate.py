@@ -1,7 +1,7 @@
 """Generation from a PB vector, eq.(7):  x(t) = (1-r)·x(t-1) + r·x^d(t-1).
 
 Index reading (docs/rnnpb.md): the network's output at step t-1 is its
-prediction of the pose at t, and x^d is the demo's pose at the same time t,
+prediction of the pose at t, and x^d is the take's pose at the same time t,
 so input(t) = (1-r)·y(t-1) + r·x_d(t). r = 0 is closed loop: the network
 runs on its own output from the start pose alone. The PB output is held
 constant over the whole run (the primitive's PB vector).
@@ -26,8 +26,8 @@ def generate(model: RNNPB, pb, start, steps: int, r: float = 0.0, teacher=None) 
     Returns (steps, N) or (K, steps, N) scaled poses, frame 0 = start.
     """
     cfg = model.cfg
-    dt = model.v_i.dtype
-    dev = model.v_i.device
+    p0 = next(model.parameters())  # either cell: dtype and device of its weights
+    dt, dev = p0.dtype, p0.device
     pb_t = torch.as_tensor(np.asarray(pb, dtype=np.float64), dtype=dt, device=dev)
     st = torch.as_tensor(np.asarray(start, dtype=np.float64), dtype=dt, device=dev)
     single = st.ndim == 1
@@ -54,22 +54,22 @@ def generate(model: RNNPB, pb, start, steps: int, r: float = 0.0, teacher=None) 
     return res[0] if single else res
 
 
-def rollout_rmse(model: RNNPB, pb, demo, r: float = 0.0) -> float:
-    """RMSE (scaled units) of a generation from the demo's start pose against the demo (T,N)."""
-    demo = np.asarray(demo, dtype=np.float64)
-    gen = generate(model, pb, demo[0], len(demo), r=r, teacher=demo)
-    return float(np.sqrt(np.mean((gen[1:] - demo[1:]) ** 2)))
+def rollout_rmse(model: RNNPB, pb, take, r: float = 0.0) -> float:
+    """RMSE (scaled units) of a generation from the take's start pose against the take (T,N)."""
+    take = np.asarray(take, dtype=np.float64)
+    gen = generate(model, pb, take[0], len(take), r=r, teacher=take)
+    return float(np.sqrt(np.mean((gen[1:] - take[1:]) ** 2)))
 
 
-def variance_kept(gen, demo, min_std: float = 0.01) -> tuple[float, float]:
-    """Per-joint var(gen)/var(demo) over the joints that move in the demo (std > min_std).
+def variance_kept(gen, take, min_std: float = 0.01) -> tuple[float, float]:
+    """Per-joint var(gen)/var(take) over the joints that move in the take (std > min_std).
 
-    Returns (min over moving joints, total: Σ var(gen) / Σ var(demo)). A
+    Returns (min over moving joints, total: Σ var(gen) / Σ var(take)). A
     collapse into a static pose drives both toward 0.
     """
-    gen, demo = np.asarray(gen), np.asarray(demo)
-    vd, vg = demo.var(0), gen.var(0)
-    moving = demo.std(0) > min_std
+    gen, take = np.asarray(gen), np.asarray(take)
+    vd, vg = take.var(0), gen.var(0)
+    moving = take.std(0) > min_std
     if not moving.any():
         return 1.0, 1.0
     return float((vg[moving] / vd[moving]).min()), float(vg[moving].sum() / vd[moving].sum())

@@ -34,6 +34,8 @@ def sig(z: torch.Tensor, alpha: float) -> torch.Tensor:
 
 
 class RNNPB(nn.Module):
+    weight_names = PARAM_NAMES  # what a stored model holds (GRUPB has its own)
+
     def __init__(self, cfg: RNNPBConfig, generator: torch.Generator | None = None):
         super().__init__()
         self.cfg = cfg
@@ -117,6 +119,9 @@ class RNNPB(nn.Module):
             ys.append(y)
         return torch.stack(ys, 1)
 
-    @torch.no_grad()
-    def flat(self) -> dict[str, torch.Tensor]:
-        return {n: getattr(self, n).detach().clone() for n in PARAM_NAMES}
+
+def build_model(cfg: RNNPBConfig, generator: torch.Generator | None = None) -> nn.Module:
+    """The network cfg.cell names: the GRU-PB (default) or the paper's Elman RNNPB."""
+    from palro_svc.rnnpb.gru import GRUPB
+
+    return GRUPB(cfg, generator) if cfg.cell == "gru" else RNNPB(cfg, generator)

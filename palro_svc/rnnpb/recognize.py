@@ -7,7 +7,7 @@ Method (docs/rnnpb.md):
 - Each hypothesis holds one PB for the whole window (as generation does) and
   descends the one-step prediction error (teacher forced, first
   cfg.rec_burn_in steps left out while the context settles) by Adam on the
-  PB internal value u, cfg.rec_iters steps, through train.bptt without
+  PB internal value u, cfg.rec_iters steps, through bptt.bptt without
   weight gradients.
 - The hypothesis with the lowest error gives the inferred PB; its nearest
   learned PB names the motion. Rejected as "unknown" when the PB is farther
@@ -15,7 +15,7 @@ Method (docs/rnnpb.md):
   calibration["err_threshold"]: a motion the network cannot predict with any
   PB is not one it learned, even if its PB happens to land near one.
 - Thresholds come from `calibrate` at training time: recognition is run on
-  the training demos and on noisy / time-warped / amplitude-scaled variants of
+  the training takes and on noisy / time-warped / amplitude-scaled variants of
   them, and each threshold is cfg.rec_margin × the worst value seen.
 """
 
@@ -28,7 +28,8 @@ import numpy as np
 import torch
 
 from palro_svc.rnnpb.errors import RNNPBError
-from palro_svc.rnnpb.train import bptt
+from palro_svc.rnnpb.bptt import bptt
+from palro_svc.rnnpb import gru
 
 
 @dataclass
@@ -40,6 +41,8 @@ class Recognition:
     pb_distance: float  # to the nearest learned PB
     error: float  # one-step prediction RMSE (scaled units) with the inferred PB
     distances: dict  # {name: PB distance}
+    motion_mismatch: float = float("nan")  # motion_mismatch() against the named primitive's take
+    hold_ratio: float = float("nan")  # gru: that error's SSE over the SSE of "the pose stays as it is"
 
 
 def time_warp(x: np.ndarray, factor: float) -> np.ndarray:
@@ -55,25 +58,121 @@ def amplitude(x: np.ndarray, gain: float) -> np.ndarray:
 
 
 def variants(x: np.ndarray, rng: np.random.Generator, noise=0.01, warps=(0.85, 1.15), gains=(0.85, 1.15)):
-    """The calibration family of a demo (T,N): noisy, time-warped and amplitude-scaled copies."""
+    """The calibration family of a take (T,N): noisy, time-warped and amplitude-scaled copies."""
     out = [x + rng.normal(0, noise, x.shape)]
     out += [time_warp(x, w) for w in warps]
     out += [amplitude(x, g) for g in gains]
     return out
 
 
+# Teacher ratio of eq. (7) while scoring PB hypotheses (1 = the one-step error). Measured on
+# TEST6 (docs/rnnpb.md): 0.3 and 0.6 name the variants and reject strangers exactly as 1 does,
+# so the one-step error stays, as for the Elman cell.
+REC_R = 1.0
+
+
+def _grid(P: int, n: int, dt, dev) -> torch.Tensor:
+    """(n^P, P) points of a regular grid over the PB output square (P <= 2), else 64 uniform random points."""
+    if P <= 2:
+        axis = torch.linspace(0.03, 0.97, n, dtype=dt, device=dev)
+        return torch.cartesian_prod(*([axis] * P)).reshape(-1, P)
+    g = torch.Generator().manual_seed(0)
+    return torch.rand(64, P, generator=g, dtype=dt).to(dev) * 0.94 + 0.03  # the learned PBs are scored too
+
+
+@torch.no_grad()
+def _infer_gru(tm, X: torch.Tensor, burn: int):
+    """Batched search for the GRU cell (no gradient): score the K learned PBs and a 9×9 grid
+    (P = 2; 64 random points for more PB nodes) in one teacher-forced pass, then refine around the best on
+    two finer grids (5×5 for P = 2, 3^P above). Three
+    passes in all, whatever K is (issue 9: <= 100 ms per 100-step window).
+    Returns (PB output (P,), its one-step SSE, the SSE of each learned PB (K,))."""
+    model, P = tm.model, tm.cfg.n_pb
+    dt, dev = X.dtype, X.device
+    learned = tm.pb.to(dev, dt)
+    cand = torch.cat([learned, _grid(P, 9, dt, dev)])
+    sse = gru.one_step_sse(model, X, cand, burn, REC_R)
+    sse_learned = sse[: len(learned)].clone()
+    k = int(torch.argmin(sse))
+    best, best_sse = cand[k], float(sse[k])
+    step = 0.94 / 8
+    offs = torch.linspace(-1, 1, 5 if P <= 2 else 3, dtype=dt, device=dev)  # 25 or 3^P candidates a pass
+    for _ in range(2):
+        cand = (best + torch.cartesian_prod(*([offs * step] * P)).reshape(-1, P)).clamp(1e-3, 1 - 1e-3)
+        sse = gru.one_step_sse(model, X, cand, burn, REC_R)
+        k = int(torch.argmin(sse))
+        if float(sse[k]) < best_sse:
+            best, best_sse = cand[k], float(sse[k])
+        step /= 2.5
+    return best.cpu().numpy(), best_sse, sse_learned.cpu().numpy()
+
+
+def _hold_ratio(X: torch.Tensor, burn: int, sse: float) -> float:
+    """The network's one-step SSE on a window over that of predicting "no motion" (x(t+1) = x(t)).
+    A taught motion is predicted far better than by holding still; a motion the network does not
+    know is not, even when a poorly learned, nearly still primitive matches its PB (issue 9) —
+    but neither is a window on a taught pose being held, so it is a diagnostic only."""
+    hold = float(((X[1:] - X[:-1])[burn:] ** 2).sum())
+    return sse / max(hold, 1e-12)
+
+
+# Floor (scaled units: 1 % of a joint's range, the fidelity report's "moving" cut) under the
+# norm that motion_mismatch divides by, so that a primitive that barely moves is not a 0/0.
+MOTION_FLOOR = 0.01
+
+
+def _std_envelope(take: np.ndarray, T: int) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) min and max over every length-min(T, len) stretch of `take` of each joint's std:
+    what a window of T frames cut anywhere out of the taught motion shows."""
+    x = np.asarray(take, dtype=np.float64)
+    L = min(T, len(x))
+    c1 = np.concatenate([np.zeros((1, x.shape[1])), np.cumsum(x, 0)])
+    c2 = np.concatenate([np.zeros((1, x.shape[1])), np.cumsum(x * x, 0)])
+    m = (c1[L:] - c1[:-L]) / L
+    sd = np.sqrt(np.clip((c2[L:] - c2[:-L]) / L - m * m, 0, None))  # (offsets, N)
+    return sd.min(0), sd.max(0)
+
+
+def motion_mismatch(tm, window, k: int) -> float:
+    """How far the window's motion is from primitive k's taught take: per joint, how much the
+    window's std lies outside the range of stds of same-length stretches of the take, as a norm
+    over joints relative to the take's (max) stds. 0 when every joint moves as much as some
+    stretch of the take does; ~1 when a still window meets a moving primitive or the window
+    moves joints the take keeps still. nan without stored takes (older blobs).
+
+    Why (issue 9): the one-step error cannot refuse a mostly still window if some primitive's
+    prediction barely moves; the taught take says how much each joint should move."""
+    if tm.takes is None:
+        return float("nan")
+    x = np.asarray(window, dtype=np.float64)
+    lo, hi = _std_envelope(np.asarray(tm.takes[k], dtype=np.float64), len(x))
+    s = x.std(0)
+    off = np.clip(s - hi, 0, None) + np.clip(lo - s, 0, None)
+    return float(np.linalg.norm(off) / (np.linalg.norm(hi) + MOTION_FLOOR))
+
+
+def _window(tm, window) -> tuple[torch.Tensor, int]:
+    cfg, model = tm.cfg, tm.model
+    p0 = next(model.parameters())
+    X = torch.as_tensor(np.asarray(window, dtype=np.float64), dtype=p0.dtype, device=p0.device)
+    if X.ndim != 2 or X.shape[1] != cfg.n_in:
+        raise RNNPBError(f"recognize: window must be (T, {cfg.n_in}), got {tuple(X.shape)}")
+    T = X.shape[0]
+    if T < 3:
+        raise RNNPBError("recognize: window needs at least 3 frames")
+    return X, min(cfg.rec_burn_in, max(0, T - 3))
+
+
 @torch.no_grad()
 def infer_pb(tm, window, iters: int | None = None) -> tuple[np.ndarray, float]:
     """PB output (P,) that best predicts `window` (T,N scaled), and its one-step RMSE."""
     cfg, model = tm.cfg, tm.model
-    dt, dev = model.v_i.dtype, model.v_i.device
-    X = torch.as_tensor(np.asarray(window, dtype=np.float64), dtype=dt, device=dev)
-    if X.ndim != 2 or X.shape[1] != cfg.n_in:
-        raise RNNPBError(f"recognize: window must be (T, {cfg.n_in}), got {tuple(X.shape)}")
+    X, burn = _window(tm, window)
     T = X.shape[0]
-    burn = min(cfg.rec_burn_in, max(0, T - 3))
-    if T < 3:
-        raise RNNPBError("recognize: window needs at least 3 frames")
+    dt, dev = X.dtype, X.device
+    if cfg.cell == "gru":
+        pb, sse, _ = _infer_gru(tm, X, burn)
+        return pb, math.sqrt(sse / ((T - 1 - burn) * cfg.n_in))
     # starting points in u space: the learned PBs (inverse of eq.(1)), the centre, random ones
     pb = tm.pb.to(dev, dt).clamp(1e-4, 1 - 1e-4)
     starts = [torch.logit(pb) / cfg.alpha_pb, torch.zeros(1, cfg.n_pb, dtype=dt, device=dev)]
@@ -115,30 +214,56 @@ def recognize(tm, window, raw: bool = False, full_names=None) -> Recognition:
             x = tm.scaling.pick(x, full_names)
         if raw:
             x = tm.scaling.to_net(x)
-    pb, err = infer_pb(tm, x)
     learned = tm.pb.cpu().numpy()  # (K,P)
-    d = np.linalg.norm(learned - pb[None], axis=1)  # (K,)
-    k = int(np.argmin(d))
     cal = tm.calibration
     pb_thr = cal.get("pb_threshold", math.inf)
     err_thr = cal.get("err_threshold", math.inf)
-    sigma = cal.get("sigma", 0.1)
-    w = np.exp(-(d**2 - d[k] ** 2) / (2 * sigma**2))  # softmax of -d²/2σ², shifted for stability
+    if tm.cfg.cell == "gru":
+        X, burn = _window(tm, x)
+        pb, sse, sse_k = _infer_gru(tm, X, burn)
+        err = math.sqrt(sse / ((X.shape[0] - 1 - burn) * tm.cfg.n_in))
+        hold = _hold_ratio(X, burn, sse)
+        d = np.linalg.norm(learned - pb[None], axis=1)  # (K,)
+        k = int(np.argmin(sse_k))  # the learned primitive that predicts the window best
+        # tempered likelihood ratio over the learned PBs: two that predict the window about
+        # equally well share the confidence (calibrated on the training takes' variants)
+        w = np.exp(-(sse_k - sse_k[k]) / max(cal.get("sse_temperature", 1.0), 1e-12))
+    else:
+        pb, err = infer_pb(tm, x)
+        d = np.linalg.norm(learned - pb[None], axis=1)  # (K,)
+        k = int(np.argmin(d))
+        sigma = cal.get("sigma", 0.1)
+        w = np.exp(-(d**2 - d[k] ** 2) / (2 * sigma**2))  # softmax of -d²/2σ², shifted for stability
     conf = float(w[k] / w.sum())
-    ok = d[k] <= pb_thr and err <= err_thr
+    motion = motion_mismatch(tm, x, k)
+    ok = d[k] <= pb_thr and err <= err_thr and not motion > cal.get("motion_threshold", math.inf)
+    if tm.cfg.cell != "gru":
+        hold = float("nan")
+    # hold_ratio is reported, not used to reject: a take that holds a pose (a reach) is
+    # predicted as well by holding still, so a live window on its hold was refused (measured)
     return Recognition(name=tm.names[k] if ok else "unknown", nearest=tm.names[k], confidence=conf if ok else 0.0,
-                       pb=pb, pb_distance=float(d[k]), error=err, distances=dict(zip(tm.names, d.tolist())))
+                       pb=pb, pb_distance=float(d[k]), error=err, distances=dict(zip(tm.names, d.tolist())),
+                       hold_ratio=hold, motion_mismatch=motion)
 
 
-def calibrate(tm, demos, seed: int = 0, noise: float = 0.01) -> dict:
-    """Rejection thresholds from the training demos (list of (T_k,N) scaled) and their variants."""
+def calibrate(tm, takes, seed: int = 0, noise: float = 0.01) -> dict:
+    """Rejection thresholds from the training takes (list of (T_k,N) scaled) and their variants."""
     rng = np.random.default_rng(seed)
     learned = tm.pb.cpu().numpy()
-    dists, errs = [], []
-    for k, x in enumerate(demos):
+    dists, errs, own_sse, holds, motions, confused = [], [], [], [], [], 0
+    for k, x in enumerate(takes):
         for v in [x] + variants(x, rng, noise=noise):
-            pb, err = infer_pb(tm, v)
+            if tm.cfg.cell == "gru":
+                X, burn = _window(tm, v)
+                pb, sse, sse_k = _infer_gru(tm, X, burn)
+                err = math.sqrt(sse / ((X.shape[0] - 1 - burn) * tm.cfg.n_in))
+                own_sse.append(float(sse_k[k]))
+                holds.append(_hold_ratio(X, burn, sse))
+                confused += int(np.argmin(sse_k)) != k
+            else:
+                pb, err = infer_pb(tm, v)
             dists.append(float(np.linalg.norm(learned[k] - pb)))
+            motions.append(motion_mismatch(tm, v, k))
             errs.append(err)
     K = len(learned)
     gap = min((np.linalg.norm(learned[i] - learned[j]) for i in range(K) for j in range(i + 1, K)), default=1.0)
@@ -149,4 +274,9 @@ def calibrate(tm, demos, seed: int = 0, noise: float = 0.01) -> dict:
         "sigma": max(gap / 4, 1e-3),  # softmax width: a PB half-way between two learned ones gets ~0.5
         "cal_noise": noise, "min_pb_gap": float(gap),
         "cal_max_pb_dist": max(dists), "cal_max_err": max(errs),
+        # gru: softmax temperature of the one-step SSE of the learned PBs (the median own fit)
+        **({"sse_temperature": float(np.median(own_sse)), "hold_threshold": m * max(holds)} if own_sse else {}),
+        "cal_confusions": float(confused),
+        # a window whose joints move unlike any stretch of the named take is refused (issue 9)
+        **({"motion_threshold": m * max(motions), "cal_max_motion": max(motions)} if tm.takes is not None else {}),  # calibration variants named as another primitive (gru)
     }

@@ -5,15 +5,18 @@ so torch.load(weights_only=True) opens it: no pickled classes, nothing a
 malicious blob could execute. Layout (FORMAT_VERSION 1):
 
   format "palro-rnnpb", version 1
-  config       dict of RNNPBConfig fields (rebuilds the exact network)
-  weights      {name: tensor} RNNPB parameters + x_mean, x_scale (fixed joint
+  config       dict of RNNPBConfig fields (rebuilds the exact network; no "cell" = an Elman
+               network written before the GRU cell existed)
+  weights      {name: tensor} the cell's parameters (model.weight_names) + x_mean, x_scale (fixed joint
                normalisation; absent in older blobs = identity)
   names        [str] primitive names, K
   pb           (K,P) PB vector per primitive (PB output, mean over its steps)
-  start_poses  (K,N) scaled first frame of each demo (default start for generation)
+  start_poses  (K,N) scaled first frame of each take (default start for generation)
   scaling      {"names": [str], "lower": [float], "upper": [float]} or None
   curve        [[iteration, rmse], ...] training curve
   calibration  {str: float} recognition thresholds (recognize.calibrate)
+  takes        [(T_k,N) float32] the training takes, scaled (optional: recognition compares a
+               window's motion with them, recognize.motion_mismatch; absent in older blobs)
 """
 
 from __future__ import annotations
@@ -24,10 +27,10 @@ from dataclasses import dataclass, field
 
 import torch
 
-from palro_svc.rnnpb.config import RNNPBConfig, make_config
+from palro_svc.rnnpb.config import RNNPBConfig, stored_config
 from palro_svc.rnnpb.data import JointScaling
 from palro_svc.rnnpb.errors import RNNPBError
-from palro_svc.rnnpb.model import NORM_NAMES, PARAM_NAMES, RNNPB
+from palro_svc.rnnpb.model import NORM_NAMES, build_model
 
 FORMAT = "palro-rnnpb"
 FORMAT_VERSION = 1
@@ -43,17 +46,13 @@ class TrainedRNNPB:
     scaling: JointScaling | None = None
     curve: list = field(default_factory=list)
     calibration: dict = field(default_factory=dict)
-
-    def pb_of(self, name: str) -> torch.Tensor:
-        if name not in self.names:
-            raise RNNPBError(f"no primitive {name!r}; known: {', '.join(self.names)}")
-        return self.pb[self.names.index(name)]
+    takes: list | None = None  # [(T_k,N) tensor] scaled training takes (recognize.motion_mismatch)
 
     def to_bytes(self) -> bytes:
         blob = {
             "format": FORMAT, "version": FORMAT_VERSION,
             "config": dataclasses.asdict(self.cfg),
-            "weights": {n: getattr(self.model, n).detach().cpu().clone() for n in PARAM_NAMES + NORM_NAMES},
+            "weights": {n: getattr(self.model, n).detach().cpu().clone() for n in self.model.weight_names + NORM_NAMES},
             "names": list(self.names),
             "pb": self.pb.detach().cpu().clone(),
             "start_poses": self.start_poses.detach().cpu().clone(),
@@ -61,6 +60,8 @@ class TrainedRNNPB:
             "curve": [[int(i), float(r)] for i, r in self.curve],
             "calibration": {str(k): float(v) for k, v in self.calibration.items()},
         }
+        if self.takes is not None:  # float32: the motion check needs per-joint stds, not 1e-16
+            blob["takes"] = [torch.as_tensor(t).detach().cpu().to(torch.float32).clone() for t in self.takes]
         buf = io.BytesIO()
         torch.save(blob, buf)
         return buf.getvalue()
@@ -75,10 +76,10 @@ class TrainedRNNPB:
             raise RNNPBError("not an RNNPB model blob (format tag missing)")
         if blob.get("version") != FORMAT_VERSION:
             raise RNNPBError(f"RNNPB model blob version {blob.get('version')}, this code reads {FORMAT_VERSION}")
-        cfg = make_config(blob["config"])
-        model = RNNPB(cfg)
+        cfg = stored_config(blob["config"])  # carries the cell: blobs from before the GRU load as Elman
+        model = build_model(cfg)
         with torch.no_grad():
-            for n in PARAM_NAMES + tuple(m for m in NORM_NAMES if m in blob["weights"]):  # no norm: identity
+            for n in model.weight_names + tuple(m for m in NORM_NAMES if m in blob["weights"]):  # no norm: identity
                 w = blob["weights"][n]
                 if w.shape != getattr(model, n).shape:
                     raise RNNPBError(f"weight {n} has shape {tuple(w.shape)}, config wants {tuple(getattr(model, n).shape)}")
@@ -87,4 +88,14 @@ class TrainedRNNPB:
         sc = blob["scaling"]
         return cls(cfg=cfg, model=model, names=list(blob["names"]), pb=blob["pb"], start_poses=blob["start_poses"],
                    scaling=JointScaling.from_dict(sc) if sc is not None else None,
-                   curve=[(int(i), float(r)) for i, r in blob["curve"]], calibration=dict(blob["calibration"]))
+                   curve=[(int(i), float(r)) for i, r in blob["curve"]], calibration=dict(blob["calibration"]),
+                   takes=_takes(blob.get("takes"), len(blob["names"]), cfg.n_in))
+
+
+def _takes(takes, K: int, N: int):
+    if takes is None:
+        return None
+    if not isinstance(takes, list) or len(takes) != K or any(
+            not isinstance(t, torch.Tensor) or t.ndim != 2 or t.shape[1] != N for t in takes):
+        raise RNNPBError(f"model blob: takes must be {K} tensors of shape (T, {N})")
+    return takes

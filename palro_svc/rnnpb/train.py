@@ -23,163 +23,17 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
-from typing import Callable, Iterator
+from typing import Callable
 
 import numpy as np
 import torch
 
-from palro_svc.rnnpb.config import RNNPBConfig, make_config
+from palro_svc.rnnpb.config import RNNPBConfig, stored_config
 from palro_svc.rnnpb.data import pad_sequences
 from palro_svc.rnnpb.errors import RNNPBError
+from palro_svc.rnnpb.bptt import bptt, step_mask
 from palro_svc.rnnpb.model import PARAM_NAMES, RNNPB
-
-
-def step_mask(lengths: torch.Tensor, S: int) -> torch.Tensor:
-    """(K, S) 1.0 where step t predicts a real frame (t < T_k - 1)."""
-    return (torch.arange(S, device=lengths.device)[None, :] < (lengths[:, None] - 1)).to(torch.get_default_dtype())
-
-
-@torch.no_grad()
-def bptt(model: RNNPB, X: torch.Tensor, mask: torch.Tensor, u: torch.Tensor, r: torch.Tensor,
-         noise: torch.Tensor | None = None, need_weight_grads: bool = True, var_loss: float = 0.0,
-         var_loss_norm: bool = False):
-    """Forward + backward through time for a padded batch.
-
-    X (K,T,N) teacher, mask (K,S), u (K,S,P) or (K,1,P) PB internal values,
-    r (S,) teacher ratio of eq.(7) per step, noise (K,S,N) added to the input after eq.(7).
-    Returns (L, sse_k (K,), grads {name: tensor} of L or None, g_u = ∂L/∂u).
-    var_loss λ > 0 adds the anti-collapse term (docs/rnnpb.md, "Known gap")
-      L_var = λ Σ_k Σ_j w_kj (var_t y_kj − var_t x_d,kj)²   over each primitive's real steps,
-    w_kj = 1 or, with var_loss_norm, 1/(var_t x_d,kj + 1e-4)² (relative mismatch; 1e-4 = std 0.01
-    floor); L then includes it, sse_k does not.
-    Inside, tensors are time-major (S,K,·) so that each step reads a
-    contiguous slice; α is folded into addmm (beta=α, alpha=α) to save an op
-    per step: per-op overhead, not flops, is the cost at this size.
-    """
-    cfg = model.cfg
-    a, apb = cfg.alpha, cfg.alpha_pb
-    K, T, N = X.shape
-    S = T - 1
-    p = {n: getattr(model, n).detach() for n in PARAM_NAMES}
-    # fold the fixed joint normalisation (model.step) into effective weights: the loops below
-    # then run eqs.(2)-(4) in scaled units unchanged; the weight gradients are mapped back at the end
-    mu, sd = model.x_mean, model.x_scale
-    v_i, w_o, b_o = p["v_i"], p["w_o"], p["b_o"]
-    p["v_i"], p["w_o"], p["b_o"] = v_i / sd[:, None], w_o * sd, b_o * sd + mu
-    h_shift = (mu / sd) @ v_i  # (H,) the input mean's share of eq.(2)
-    Xt = X.transpose(0, 1)  # (T,K,N)
-    teach = Xt[:S]  # (S,K,N)
-    nz = None if noise is None else noise.transpose(0, 1)  # (S,K,N) added to the whole input
-    D = Xt[1:]  # (S,K,N) targets: the next frame
-    m = mask.T.contiguous()  # (S,K)
-    pbo = torch.sigmoid(apb * u).transpose(0, 1)  # (S|1,K,P) PB output
-    Zpb = pbo @ p["v_pb"] + (p["b_h"] - h_shift)  # (S|1,K,H)
-    c_init = torch.sigmoid(a * p["c0"]).expand(K, -1)  # (K,M)
-    teacher_forced = bool(torch.all(r[1:] == 1.0))
-
-    # ---- forward, eqs.(2)-(4) and (7) ----
-    Hs, Cs = [], []
-    c = c_init
-    if teacher_forced:
-        if nz is not None:
-            teach = teach + nz
-        Zpre = (teach @ p["v_i"] + Zpb).contiguous()  # (S,K,H) input+PB terms of eq.(2), one matmul
-        for t in range(S):
-            h = torch.addmm(Zpre[t], c, p["v_c"], beta=a, alpha=a).sigmoid_()  # eq.(2) then eq.(1)
-            c = torch.addmm(p["b_c"], h, p["w_c"], beta=a, alpha=a).sigmoid_()  # eq.(4)
-            Hs.append(h)
-            Cs.append(c)
-        Hs = torch.stack(Hs)  # (S,K,H)
-        Y = Hs @ p["w_o"] + p["b_o"]  # (S,K,N) eq.(3) for all steps at once
-        Xin = teach
-    else:
-        W = torch.cat([p["w_o"], p["w_c"]], 1)  # (H, N+M): output and context in one matmul
-        bW = torch.cat([p["b_o"], p["b_c"]])
-        xs, ys = [], []
-        y = None
-        for t in range(S):
-            x = teach[0] if t == 0 else torch.lerp(y, teach[t], r[t])  # eq.(7): (1-r)·y(t-1) + r·x_d(t)
-            if nz is not None:  # noise on the fed-back part too: the rollout learns to pull back to the demo
-                x = x + nz[t]
-            zh = torch.addmm(Zpb[min(t, Zpb.shape[0] - 1)], x, p["v_i"])
-            h = torch.addmm(zh, c, p["v_c"], beta=a, alpha=a).sigmoid_()
-            oc = torch.addmm(bW, h, W)
-            y, c = oc[:, :N], (a * oc[:, N:]).sigmoid_()
-            xs.append(x)
-            ys.append(y)
-            Hs.append(h)
-            Cs.append(c)
-        Hs, Y, Xin = torch.stack(Hs), torch.stack(ys), torch.stack(xs)
-    Cs = torch.stack(Cs)  # (S,K,M) context outputs
-    e = (Y - D) * m[..., None]  # (S,K,N)
-    n_valid = m.sum()
-    sse_k = (e * e).sum((0, 2))  # (K,)
-    L = 0.5 * sse_k.sum() / n_valid
-
-    # ---- backward through time ----
-    dY = e / n_valid  # ∂L/∂y  (S,K,N)
-    if var_loss > 0:  # per primitive and joint, match the rollout's temporal variance to the teacher's
-        Sk = m.sum(0)[:, None]  # (K,1) real steps
-        mw = m[..., None]
-        yc = (Y - (Y * mw).sum(0) / Sk) * mw  # (S,K,N) centred, padding zeroed
-        dc_ = (D - (D * mw).sum(0) / Sk) * mw
-        var_y, var_d = (yc * yc).sum(0) / Sk, (dc_ * dc_).sum(0) / Sk  # (K,N)
-        w = 1.0 / (var_d + 1e-4) ** 2 if var_loss_norm else torch.ones_like(var_d)
-        diff = var_y - var_d
-        L = L + var_loss * (w * diff * diff).sum()
-        dY = dY + (var_loss * w * 2 * diff * 2 / Sk) * yc  # Σ_t yc = 0, so the mean's path drops out
-    dsh = a * Hs * (1 - Hs)  # α·f(1-f): derivative of eq.(1), hidden  (S,K,H)
-    dsc = a * Cs * (1 - Cs)  # same for context  (S,K,M)
-    dc = torch.zeros_like(c_init)  # ∂L/∂(context output of step t), arriving from step t+1
-    dZh, dZc = [None] * S, [None] * S
-    if teacher_forced:
-        DYo = (dY @ p["w_o"].T).contiguous()  # (S,K,H) output part of ∂L/∂h, all steps at once
-        wcT, vcT = p["w_c"].T.contiguous(), p["v_c"].T.contiguous()
-        for t in range(S - 1, -1, -1):
-            dzc = dc * dsc[t]
-            dzh = torch.addmm(DYo[t], dzc, wcT).mul_(dsh[t])
-            dc = dzh @ vcT
-            dZh[t], dZc[t] = dzh, dzc
-        dYt = dY
-    else:
-        WT = W.T.contiguous()  # (N+M, H)
-        VT = torch.cat([p["v_i"], p["v_c"]], 0).T.contiguous()  # (H, N+M)
-        dyfb = torch.zeros_like(dY[0])  # ∂L/∂y_t through the next step's input (eq.(7) feedback)
-        dys = [None] * S
-        for t in range(S - 1, -1, -1):
-            dy = dY[t] + dyfb
-            dzc = dc * dsc[t]
-            dzh = (torch.cat([dy, dzc], 1) @ WT).mul_(dsh[t])
-            dxc = dzh @ VT
-            dc = dxc[:, N:]
-            if t > 0:
-                dyfb = (1 - r[t]) * dxc[:, :N]
-            dZh[t], dZc[t], dys[t] = dzh, dzc, dy
-        dYt = torch.stack(dys)
-    dZh, dZc = torch.stack(dZh), torch.stack(dZc)  # (S,K,H), (S,K,M)
-    # gradient w.r.t. the PB internal value u: dZh -> PB output -> u
-    if u.shape[1] == 1:
-        g_pbo = dZh.sum(0, keepdim=True) @ p["v_pb"].T  # (1,K,P): a tied PB sums all steps
-    else:
-        g_pbo = dZh @ p["v_pb"].T  # (S,K,P)
-    g_u = (g_pbo * apb * pbo * (1 - pbo)).transpose(0, 1)  # back to (K,S|1,P)
-    grads = None
-    if need_weight_grads:
-        Cin = torch.cat([c_init[None], Cs[:-1]], 0)  # (S,K,M) context fed into each step
-        f = lambda A: A.reshape(S * K, -1)  # noqa: E731  flatten (t,k) into one matmul dimension
-        gz = f(dZh)
-        grads = {
-            "v_i": f((Xin - mu) / sd).T @ gz,
-            "v_c": f(Cin).T @ gz,
-            "v_pb": f(pbo.expand(S, K, -1)).T @ gz,
-            "b_h": gz.sum(0),
-            "w_o": (f(Hs).T @ f(dYt)) * sd,
-            "b_o": f(dYt).sum(0) * sd,
-            "w_c": f(Hs).T @ f(dZc),
-            "b_c": f(dZc).sum(0),
-            "c0": (dc * a * c_init * (1 - c_init)).sum(0),
-        }
-    return L, sse_k, grads, g_u
+from palro_svc.rnnpb import gru, recognize
 
 
 def _clip_rows(g: torch.Tensor, max_norm: float) -> torch.Tensor:
@@ -256,26 +110,43 @@ class Trainer:
         self.lengths = torch.tensor(lengths, device=self.device)
         self.mask = step_mask(self.lengths, T - 1).to(self.dtype)  # (K,S)
         self.gen = torch.Generator().manual_seed(cfg.seed)  # CPU generator: same numbers on any device
-        self.model = RNNPB(cfg, generator=self.gen).to(self.device)
-        if cfg.io_norm == "data":  # per-joint mean / std over all real frames (see docs/rnnpb.md)
+        self.gru = cfg.cell == "gru"
+        self.model = (gru.GRUPB if self.gru else RNNPB)(cfg, generator=self.gen).to(self.device)
+        if cfg.io_norm == "data" or self.gru:  # per-joint mean / std over all real frames (see docs/rnnpb.md)
             valid = torch.cat([self.X[k, : int(n)] for k, n in enumerate(self.lengths)])
             self.model.set_io_norm(valid.mean(0), valid.std(0, unbiased=False).clamp(min=cfg.io_norm_floor))
-        S_u = T - 1 if cfg.pb_time_varying else 1
+        S_u = T - 1 if cfg.pb_time_varying and not self.gru else 1
         self.u = (torch.randn(K, 1, cfg.n_pb, generator=self.gen, dtype=self.dtype) * cfg.pb_init_std
                   ).expand(K, S_u, cfg.n_pb).clone().to(self.device)  # (K,S|1,P), constant over t at start
         self.du = torch.zeros_like(self.u)
-        self.params = [getattr(self.model, n) for n in PARAM_NAMES if getattr(self.model, n).requires_grad]
-        self.opt = torch.optim.Adam(self.params, lr=cfg.adam_lr) if cfg.optimizer == "adam" else None
+        if self.gru:  # Adam on the weights and on the PB (docs/rnnpb.md); loss weighted per primitive and joint
+            self.u.requires_grad_(True)
+            self.params = list(self.model.parameters())
+            self.opt = torch.optim.Adam([{"params": self.params, "lr": cfg.gru_lr}, {"params": [self.u], "lr": cfg.pb_lr}])
+            w = gru.loss_weights(self.X, self.lengths, cfg.gru_loss_floor)  # (K,N)
+            self.wmask = (self.mask[..., None] * w[:, None, :] / self.mask.sum()).transpose(0, 1).contiguous()
+            self.var_t, self.var_w = gru.variance_targets(self.X, self.lengths)
+        else:
+            self.params = [getattr(self.model, n) for n in PARAM_NAMES if getattr(self.model, n).requires_grad]
+            self.opt = torch.optim.Adam(self.params, lr=cfg.adam_lr) if cfg.optimizer == "adam" else None
         self.iteration = 0
         self.curve: list[tuple[int, float]] = []
+        self.best: dict | None = None  # closed-loop selection (gru_select_every): score, iteration, weights, u
 
     # -- schedules ------------------------------------------------------------
     def teacher_ratio(self, it: int) -> float:
         """Training teacher ratio r of eq.(7) at iteration it (1 = teacher forcing)."""
         c = self.cfg
+        q = it / c.max_iters
+        if self.gru:  # a straight ramp to the floor, held, annealed to 0, then free-running to the end
+            f = c.gru_r_floor
+            if q < c.gru_ramp_frac:
+                return 1.0 - (1.0 - f) * q / c.gru_ramp_frac
+            if f == 0 or q < c.gru_r_floor_end:
+                return f
+            return max(0.0, f * (1.0 - (q - c.gru_r_floor_end) / 0.25))
         if c.closed_loop == "none":
             return 1.0
-        q = it / c.max_iters
         if q < c.cl_ramp_frac:
             return c.r_train_start + (c.r_train_hold - c.r_train_start) * q / c.cl_ramp_frac
         if q < c.cl_anneal_start:
@@ -290,25 +161,23 @@ class Trainer:
         S = self.X.shape[1] - 1
         return torch.full((S,), self.teacher_ratio(it), dtype=self.dtype, device=self.device)
 
-    def train_steps(self, it: int) -> int:
-        """Prediction steps trained at iteration it (a prefix of the padded batch)."""
-        return self.X.shape[1] - 1
-
     def lr(self, it: int) -> float:
         c = self.cfg
         q = min(1.0, it / c.max_iters)
-        return c.adam_lr_final + 0.5 * (c.adam_lr - c.adam_lr_final) * (1 + math.cos(math.pi * q))
+        hi, lo = (c.gru_lr, c.gru_lr_final) if self.gru else (c.adam_lr, c.adam_lr_final)
+        return lo + 0.5 * (hi - lo) * (1 + math.cos(math.pi * q))
 
     # -- one iteration --------------------------------------------------------
     def step(self) -> tuple[int, float]:
         """One BPTT iteration over all primitives; returns (iteration, rmse before the update)."""
-        c, S = self.cfg, self.train_steps(self.iteration)
-        r = self.teacher_ratios(self.iteration)[:S]
-        X, mask = self.X[:, : S + 1], self.mask[:, :S]
-        u = self.u if self.u.shape[1] == 1 else self.u[:, :S]
+        if self.gru:
+            return self._step_gru()
+        c = self.cfg
+        r = self.teacher_ratios(self.iteration)
+        X, mask, u = self.X, self.mask, self.u
         noise = None
         if c.input_noise > 0:
-            noise = (torch.randn(X[:, :S].shape, generator=self.gen, dtype=self.dtype) * c.input_noise).to(self.device)
+            noise = (torch.randn(X[:, :-1].shape, generator=self.gen, dtype=self.dtype) * c.input_noise).to(self.device)
         vl = c.var_loss if c.var_loss > 0 and self.teacher_ratio(self.iteration) == 0.0 else 0.0  # closed loop only
         L, sse_k, grads, g_u = bptt(self.model, X, mask, u, r, noise, var_loss=vl, var_loss_norm=c.var_loss_norm)
         n_valid = mask.sum()
@@ -332,18 +201,71 @@ class Trainer:
                 self.opt.step()
             # eq.(5) with δ^bp = -∂(E_k/S_k)/∂u = -(n_valid/S_k)·∂L/∂u
             scale = (n_valid / mask.sum(1))[:, None, None]  # (K,1,1)
-            if u.shape[1] == self.u.shape[1]:
-                self.u, self.du = pb_delta_update(self.u, -g_u * scale, self.du, mask, c)
-            else:  # a time-varying PB trained on a prefix: update that prefix only
-                un, dun = pb_delta_update(u, -g_u * scale, self.du[:, :S], mask, c)
-                self.u, self.du = torch.cat([un, self.u[:, S:]], 1), torch.cat([dun, self.du[:, S:]], 1)
+            self.u, self.du = pb_delta_update(self.u, -g_u * scale, self.du, mask, c)
         self.iteration += 1
         self.curve.append((self.iteration, rmse))
         return self.iteration, rmse
 
-    def __iter__(self) -> Iterator[tuple[int, float]]:
-        while self.iteration < self.cfg.max_iters:
-            yield self.step()
+    def _step_gru(self) -> tuple[int, float]:
+        c = self.cfg
+        r = self.teacher_ratio(self.iteration)
+        noise = None
+        if c.gru_noise > 0:
+            noise = (torch.randn(self.X[:, :-1].shape, generator=self.gen, dtype=self.dtype) * c.gru_noise).to(self.device)
+        self.opt.zero_grad(set_to_none=True)
+        vl = (c.gru_var_loss, self.var_t, self.var_w) if c.gru_var_loss > 0 else None
+        _, sse_k = gru.bptt(self.model, self.X, self.wmask, self.u, r, noise, var_loss=vl)
+        rmse = math.sqrt(float(sse_k.sum() / (self.mask.sum() * c.n_in)))
+        if not math.isfinite(rmse):
+            raise RNNPBError(f"training diverged at iteration {self.iteration} (rmse {rmse})")
+        torch.nn.utils.clip_grad_norm_(self.params, c.grad_clip)
+        f = self.lr(self.iteration) / c.gru_lr  # the PB step follows the same cosine
+        self.opt.param_groups[0]["lr"], self.opt.param_groups[1]["lr"] = c.gru_lr * f, c.pb_lr * f
+        self.opt.step()
+        self.iteration += 1
+        self.curve.append((self.iteration, rmse))
+        e = c.gru_select_every
+        if e > 0 and self.iteration >= c.gru_ramp_frac * c.max_iters and (
+                self.iteration % e == 0 or self.iteration == c.max_iters):
+            score = self.closed_loop_score()
+            if self.best is None or score > self.best["score"]:
+                self.best = {"score": score, "iteration": self.iteration,
+                             "model": {n: t.detach().clone() for n, t in self.model.state_dict().items()},
+                             "u": self.u.detach().clone()}
+        return self.iteration, rmse
+
+    @torch.no_grad()
+    def closed_loop_score(self) -> tuple[int, float]:
+        """(primitive × r on target, worst margin) of the rollouts at r = 0 and r = 0.3 (eq. (7))
+        of every take from its first frame, by the fidelity report's measures in scaled units (range 1):
+        the margin is min over primitives and moving joints of var kept / 0.8, 1.25 / var kept
+        and phase / 0.9 (>= 1 on target). Why: at r = 0 the training error can be low while a
+        fast oscillation has stopped, and which iteration keeps every primitive moving varies."""
+        from palro_svc.jobs.fidelity import PHASE_MIN, VAR_BAND, fidelity
+
+        m = self.model
+        W4x, W4h, bias, Wo, bo, h0 = gru.effective(m, m.pb_output(self.u.reshape(self.u.shape[0], -1)))
+        N = self.X.shape[2]
+        lo, hi, names = np.zeros(N), np.ones(N), [str(j) for j in range(N)]
+        n_ok, margin = 0, math.inf
+        for r in (0.0, 0.3):
+            Y = gru.forward(W4x, W4h, bias, Wo, bo, h0, self.X, r)[4]  # (S,K,N)
+            for k, n in enumerate(self.lengths.tolist()):
+                x = self.X[k, :n].cpu().numpy()
+                g = np.concatenate([x[:1], Y[: n - 1, k].cpu().numpy()])
+                f = fidelity(g, x, names, lo, hi)
+                n_ok += f.ok
+                for j in f.joints:
+                    v = max(j.var_kept, 1e-9)
+                    margin = min(margin, v / VAR_BAND[0], VAR_BAND[1] / v, j.phase / PHASE_MIN)
+        return n_ok, float(margin)
+
+    def use_best(self) -> None:
+        """Load the weights the closed-loop selection kept (no-op without it)."""
+        if self.best is not None and self.best["iteration"] != self.iteration:
+            with torch.no_grad():
+                self.model.load_state_dict(self.best["model"])
+                self.u.copy_(self.best["u"])
 
     def run(self, max_iters: int | None = None, target_rmse: float | None = None,
             callback: Callable[[int, float], bool | None] | None = None) -> tuple[int, float]:
@@ -360,7 +282,7 @@ class Trainer:
     # -- results --------------------------------------------------------------
     def pb_vectors(self) -> torch.Tensor:
         """(K,P) one PB per primitive: the PB output averaged over its real steps."""
-        pbo = self.model.pb_output(self.u).expand(-1, self.mask.shape[1], -1)
+        pbo = self.model.pb_output(self.u.detach()).expand(-1, self.mask.shape[1], -1)
         return (pbo * self.mask[..., None]).sum(1) / self.mask.sum(1, keepdim=True)
 
     def sequences(self) -> list[np.ndarray]:
@@ -370,12 +292,12 @@ class Trainer:
         """The trained model as a TrainedRNNPB (what a service stores and serves)."""
         from palro_svc.rnnpb.store_format import TrainedRNNPB
 
+        self.use_best()
         tm = TrainedRNNPB(cfg=self.cfg, model=self.model, names=list(self.names), pb=self.pb_vectors().detach().cpu(),
-                          start_poses=self.X[:, 0].detach().cpu(), scaling=scaling, curve=list(self.curve))
-        if calibrate:
-            from palro_svc.rnnpb.recognize import calibrate as _cal
-
-            tm.calibration = _cal(tm, self.sequences())
+                          start_poses=self.X[:, 0].detach().cpu(), scaling=scaling, curve=list(self.curve),
+                          takes=[torch.from_numpy(x) for x in self.sequences()])
+        if calibrate:  # the caller may skip it: it runs recognition on every take
+            tm.calibration = recognize.calibrate(tm, self.sequences())
         return tm
 
     # -- checkpoint / exact resume --------------------------------------------
@@ -383,22 +305,34 @@ class Trainer:
         return {
             "config": dataclasses.asdict(self.cfg), "iteration": self.iteration, "names": list(self.names),
             "model": {n: t.detach().cpu().clone() for n, t in self.model.state_dict().items()},
-            "u": self.u.cpu().clone(), "du": self.du.cpu().clone(),
+            "u": self.u.detach().cpu().clone(), "du": self.du.cpu().clone(),
             # deepcopy: Adam updates its moment tensors in place, a live reference would drift
             "opt": copy.deepcopy(self.opt.state_dict()) if self.opt is not None else None,
             "rng": self.gen.get_state(), "curve": [list(x) for x in self.curve],
+            "best": None if self.best is None else {
+                "score": list(self.best["score"]), "iteration": self.best["iteration"],
+                "model": {n: t.cpu().clone() for n, t in self.best["model"].items()}, "u": self.best["u"].cpu().clone()},
         }
 
     def load_state_dict(self, sd: dict) -> None:
-        if make_config(sd["config"]) != self.cfg:
+        if stored_config(sd["config"]) != self.cfg:
             raise RNNPBError("checkpoint was made with a different config")
         if list(sd["u"].shape) != list(self.u.shape):
             raise RNNPBError("checkpoint was made with different data (PB shape differs)")
         self.model.load_state_dict({k: v.to(self.device) for k, v in sd["model"].items()})
-        self.u, self.du = sd["u"].to(self.device).clone(), sd["du"].to(self.device).clone()
+        if self.gru:  # u is one of the optimiser's parameters: load in place
+            with torch.no_grad():
+                self.u.copy_(sd["u"])
+        else:
+            self.u = sd["u"].to(self.device).clone()
+        self.du = sd["du"].to(self.device).clone()
         if self.opt is not None:
             self.opt.load_state_dict(sd["opt"])
         self.gen.set_state(sd["rng"])
         self.iteration = int(sd["iteration"])
+        b = sd.get("best")
+        self.best = None if b is None else {
+            "score": (int(b["score"][0]), float(b["score"][1])), "iteration": int(b["iteration"]),
+            "model": {n: t.to(self.device) for n, t in b["model"].items()}, "u": b["u"].to(self.device)}
         self.curve = [(int(i), float(r)) for i, r in sd["curve"]]
         self.names = list(sd["names"])

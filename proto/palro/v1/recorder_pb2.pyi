@@ -18,7 +18,7 @@ TEACH_METHOD_KINESTHETIC: TeachMethod
 TEACH_METHOD_KEYFRAMES: TeachMethod
 TEACH_METHOD_IMPORT: TeachMethod
 
-class DemoMeta(_message.Message):
+class TakeMeta(_message.Message):
     __slots__ = ("name", "robot_id", "joint_names", "rate_hz", "duration_s", "created_ns", "notes", "tags", "method", "samples", "complete", "flags", "source")
     NAME_FIELD_NUMBER: _ClassVar[int]
     ROBOT_ID_FIELD_NUMBER: _ClassVar[int]
@@ -48,15 +48,15 @@ class DemoMeta(_message.Message):
     source: str
     def __init__(self, name: _Optional[str] = ..., robot_id: _Optional[str] = ..., joint_names: _Optional[_Iterable[str]] = ..., rate_hz: _Optional[float] = ..., duration_s: _Optional[float] = ..., created_ns: _Optional[int] = ..., notes: _Optional[str] = ..., tags: _Optional[_Iterable[str]] = ..., method: _Optional[_Union[TeachMethod, str]] = ..., samples: _Optional[int] = ..., complete: _Optional[bool] = ..., flags: _Optional[_Iterable[str]] = ..., source: _Optional[str] = ...) -> None: ...
 
-class Demonstration(_message.Message):
+class Take(_message.Message):
     __slots__ = ("meta", "stamp_ns", "position")
     META_FIELD_NUMBER: _ClassVar[int]
     STAMP_NS_FIELD_NUMBER: _ClassVar[int]
     POSITION_FIELD_NUMBER: _ClassVar[int]
-    meta: DemoMeta
+    meta: TakeMeta
     stamp_ns: _containers.RepeatedScalarFieldContainer[int]
     position: _containers.RepeatedScalarFieldContainer[float]
-    def __init__(self, meta: _Optional[_Union[DemoMeta, _Mapping]] = ..., stamp_ns: _Optional[_Iterable[int]] = ..., position: _Optional[_Iterable[float]] = ...) -> None: ...
+    def __init__(self, meta: _Optional[_Union[TakeMeta, _Mapping]] = ..., stamp_ns: _Optional[_Iterable[int]] = ..., position: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class StartRecording(_message.Message):
     __slots__ = ("name", "notes", "tags", "method", "overwrite", "source", "max_duration_s")
@@ -94,23 +94,23 @@ class RecorderStatus(_message.Message):
     name: str
     samples: int
     elapsed_s: float
-    last: DemoMeta
+    last: TakeMeta
     position: _containers.RepeatedScalarFieldContainer[float]
-    def __init__(self, recording: _Optional[bool] = ..., name: _Optional[str] = ..., samples: _Optional[int] = ..., elapsed_s: _Optional[float] = ..., last: _Optional[_Union[DemoMeta, _Mapping]] = ..., position: _Optional[_Iterable[float]] = ...) -> None: ...
+    def __init__(self, recording: _Optional[bool] = ..., name: _Optional[str] = ..., samples: _Optional[int] = ..., elapsed_s: _Optional[float] = ..., last: _Optional[_Union[TakeMeta, _Mapping]] = ..., position: _Optional[_Iterable[float]] = ...) -> None: ...
 
-class DemoList(_message.Message):
-    __slots__ = ("demos",)
-    DEMOS_FIELD_NUMBER: _ClassVar[int]
-    demos: _containers.RepeatedCompositeFieldContainer[DemoMeta]
-    def __init__(self, demos: _Optional[_Iterable[_Union[DemoMeta, _Mapping]]] = ...) -> None: ...
+class TakeList(_message.Message):
+    __slots__ = ("takes",)
+    TAKES_FIELD_NUMBER: _ClassVar[int]
+    takes: _containers.RepeatedCompositeFieldContainer[TakeMeta]
+    def __init__(self, takes: _Optional[_Iterable[_Union[TakeMeta, _Mapping]]] = ...) -> None: ...
 
-class DemoRef(_message.Message):
+class TakeRef(_message.Message):
     __slots__ = ("name",)
     NAME_FIELD_NUMBER: _ClassVar[int]
     name: str
     def __init__(self, name: _Optional[str] = ...) -> None: ...
 
-class RenameDemo(_message.Message):
+class RenameTake(_message.Message):
     __slots__ = ("name", "new_name", "overwrite")
     NAME_FIELD_NUMBER: _ClassVar[int]
     NEW_NAME_FIELD_NUMBER: _ClassVar[int]
@@ -120,10 +120,10 @@ class RenameDemo(_message.Message):
     overwrite: bool
     def __init__(self, name: _Optional[str] = ..., new_name: _Optional[str] = ..., overwrite: _Optional[bool] = ...) -> None: ...
 
-class PutDemo(_message.Message):
-    __slots__ = ("demo", "overwrite")
-    DEMO_FIELD_NUMBER: _ClassVar[int]
+class PutTake(_message.Message):
+    __slots__ = ("take", "overwrite")
+    TAKE_FIELD_NUMBER: _ClassVar[int]
     OVERWRITE_FIELD_NUMBER: _ClassVar[int]
-    demo: Demonstration
+    take: Take
     overwrite: bool
-    def __init__(self, demo: _Optional[_Union[Demonstration, _Mapping]] = ..., overwrite: _Optional[bool] = ...) -> None: ...
+    def __init__(self, take: _Optional[_Union[Take, _Mapping]] = ..., overwrite: _Optional[bool] = ...) -> None: ...

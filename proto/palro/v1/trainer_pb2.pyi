@@ -7,8 +7,8 @@ from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
 DESCRIPTOR: _descriptor.FileDescriptor
 
 class TrainRequest(_message.Message):
-    __slots__ = ("demos", "robot", "preset", "optimizer", "iterations", "seed", "device", "primitive_names", "joints", "name", "target_rmse", "overrides_json")
-    DEMOS_FIELD_NUMBER: _ClassVar[int]
+    __slots__ = ("takes", "robot", "preset", "optimizer", "iterations", "seed", "device", "primitive_names", "joints", "name", "target_rmse", "overrides_json")
+    TAKES_FIELD_NUMBER: _ClassVar[int]
     ROBOT_FIELD_NUMBER: _ClassVar[int]
     PRESET_FIELD_NUMBER: _ClassVar[int]
     OPTIMIZER_FIELD_NUMBER: _ClassVar[int]
@@ -20,7 +20,7 @@ class TrainRequest(_message.Message):
     NAME_FIELD_NUMBER: _ClassVar[int]
     TARGET_RMSE_FIELD_NUMBER: _ClassVar[int]
     OVERRIDES_JSON_FIELD_NUMBER: _ClassVar[int]
-    demos: _containers.RepeatedScalarFieldContainer[str]
+    takes: _containers.RepeatedScalarFieldContainer[str]
     robot: str
     preset: str
     optimizer: str
@@ -32,10 +32,10 @@ class TrainRequest(_message.Message):
     name: str
     target_rmse: float
     overrides_json: str
-    def __init__(self, demos: _Optional[_Iterable[str]] = ..., robot: _Optional[str] = ..., preset: _Optional[str] = ..., optimizer: _Optional[str] = ..., iterations: _Optional[int] = ..., seed: _Optional[int] = ..., device: _Optional[str] = ..., primitive_names: _Optional[_Iterable[str]] = ..., joints: _Optional[_Iterable[str]] = ..., name: _Optional[str] = ..., target_rmse: _Optional[float] = ..., overrides_json: _Optional[str] = ...) -> None: ...
+    def __init__(self, takes: _Optional[_Iterable[str]] = ..., robot: _Optional[str] = ..., preset: _Optional[str] = ..., optimizer: _Optional[str] = ..., iterations: _Optional[int] = ..., seed: _Optional[int] = ..., device: _Optional[str] = ..., primitive_names: _Optional[_Iterable[str]] = ..., joints: _Optional[_Iterable[str]] = ..., name: _Optional[str] = ..., target_rmse: _Optional[float] = ..., overrides_json: _Optional[str] = ...) -> None: ...
 
 class JobStatus(_message.Message):
-    __slots__ = ("job_id", "state", "iteration", "iterations", "rmse", "eta_s", "elapsed_s", "model_id", "error", "demos", "preset", "optimizer", "resumed_from")
+    __slots__ = ("job_id", "state", "iteration", "iterations", "rmse", "eta_s", "elapsed_s", "model_id", "error", "takes", "preset", "optimizer", "resumed_from")
     JOB_ID_FIELD_NUMBER: _ClassVar[int]
     STATE_FIELD_NUMBER: _ClassVar[int]
     ITERATION_FIELD_NUMBER: _ClassVar[int]
@@ -45,7 +45,7 @@ class JobStatus(_message.Message):
     ELAPSED_S_FIELD_NUMBER: _ClassVar[int]
     MODEL_ID_FIELD_NUMBER: _ClassVar[int]
     ERROR_FIELD_NUMBER: _ClassVar[int]
-    DEMOS_FIELD_NUMBER: _ClassVar[int]
+    TAKES_FIELD_NUMBER: _ClassVar[int]
     PRESET_FIELD_NUMBER: _ClassVar[int]
     OPTIMIZER_FIELD_NUMBER: _ClassVar[int]
     RESUMED_FROM_FIELD_NUMBER: _ClassVar[int]
@@ -58,11 +58,11 @@ class JobStatus(_message.Message):
     elapsed_s: float
     model_id: str
     error: str
-    demos: _containers.RepeatedScalarFieldContainer[str]
+    takes: _containers.RepeatedScalarFieldContainer[str]
     preset: str
     optimizer: str
     resumed_from: int
-    def __init__(self, job_id: _Optional[str] = ..., state: _Optional[str] = ..., iteration: _Optional[int] = ..., iterations: _Optional[int] = ..., rmse: _Optional[float] = ..., eta_s: _Optional[float] = ..., elapsed_s: _Optional[float] = ..., model_id: _Optional[str] = ..., error: _Optional[str] = ..., demos: _Optional[_Iterable[str]] = ..., preset: _Optional[str] = ..., optimizer: _Optional[str] = ..., resumed_from: _Optional[int] = ...) -> None: ...
+    def __init__(self, job_id: _Optional[str] = ..., state: _Optional[str] = ..., iteration: _Optional[int] = ..., iterations: _Optional[int] = ..., rmse: _Optional[float] = ..., eta_s: _Optional[float] = ..., elapsed_s: _Optional[float] = ..., model_id: _Optional[str] = ..., error: _Optional[str] = ..., takes: _Optional[_Iterable[str]] = ..., preset: _Optional[str] = ..., optimizer: _Optional[str] = ..., resumed_from: _Optional[int] = ...) -> None: ...
 
 class JobRef(_message.Message):
     __slots__ = ("job_id",)
@@ -77,23 +77,23 @@ class JobList(_message.Message):
     def __init__(self, jobs: _Optional[_Iterable[_Union[JobStatus, _Mapping]]] = ...) -> None: ...
 
 class Primitive(_message.Message):
-    __slots__ = ("name", "pb", "demo", "steps", "start", "train_rmse")
+    __slots__ = ("name", "pb", "take", "steps", "start", "train_rmse")
     NAME_FIELD_NUMBER: _ClassVar[int]
     PB_FIELD_NUMBER: _ClassVar[int]
-    DEMO_FIELD_NUMBER: _ClassVar[int]
+    TAKE_FIELD_NUMBER: _ClassVar[int]
     STEPS_FIELD_NUMBER: _ClassVar[int]
     START_FIELD_NUMBER: _ClassVar[int]
     TRAIN_RMSE_FIELD_NUMBER: _ClassVar[int]
     name: str
     pb: _containers.RepeatedScalarFieldContainer[float]
-    demo: str
+    take: str
     steps: int
     start: _containers.RepeatedScalarFieldContainer[float]
     train_rmse: float
-    def __init__(self, name: _Optional[str] = ..., pb: _Optional[_Iterable[float]] = ..., demo: _Optional[str] = ..., steps: _Optional[int] = ..., start: _Optional[_Iterable[float]] = ..., train_rmse: _Optional[float] = ...) -> None: ...
+    def __init__(self, name: _Optional[str] = ..., pb: _Optional[_Iterable[float]] = ..., take: _Optional[str] = ..., steps: _Optional[int] = ..., start: _Optional[_Iterable[float]] = ..., train_rmse: _Optional[float] = ...) -> None: ...
 
 class ModelInfo(_message.Message):
-    __slots__ = ("model_id", "name", "created_ns", "preset", "optimizer", "joint_names", "primitives", "iterations", "final_rmse", "demo_fingerprint", "demos", "robot", "step_s", "curve_iteration", "curve_rmse", "seed", "config_json")
+    __slots__ = ("model_id", "name", "created_ns", "preset", "optimizer", "joint_names", "primitives", "iterations", "final_rmse", "take_fingerprint", "takes", "robot", "step_s", "curve_iteration", "curve_rmse", "seed", "config_json")
     MODEL_ID_FIELD_NUMBER: _ClassVar[int]
     NAME_FIELD_NUMBER: _ClassVar[int]
     CREATED_NS_FIELD_NUMBER: _ClassVar[int]
@@ -103,8 +103,8 @@ class ModelInfo(_message.Message):
     PRIMITIVES_FIELD_NUMBER: _ClassVar[int]
     ITERATIONS_FIELD_NUMBER: _ClassVar[int]
     FINAL_RMSE_FIELD_NUMBER: _ClassVar[int]
-    DEMO_FINGERPRINT_FIELD_NUMBER: _ClassVar[int]
-    DEMOS_FIELD_NUMBER: _ClassVar[int]
+    TAKE_FINGERPRINT_FIELD_NUMBER: _ClassVar[int]
+    TAKES_FIELD_NUMBER: _ClassVar[int]
     ROBOT_FIELD_NUMBER: _ClassVar[int]
     STEP_S_FIELD_NUMBER: _ClassVar[int]
     CURVE_ITERATION_FIELD_NUMBER: _ClassVar[int]
@@ -120,15 +120,15 @@ class ModelInfo(_message.Message):
     primitives: _containers.RepeatedCompositeFieldContainer[Primitive]
     iterations: int
     final_rmse: float
-    demo_fingerprint: str
-    demos: _containers.RepeatedScalarFieldContainer[str]
+    take_fingerprint: str
+    takes: _containers.RepeatedScalarFieldContainer[str]
     robot: str
     step_s: float
     curve_iteration: _containers.RepeatedScalarFieldContainer[float]
     curve_rmse: _containers.RepeatedScalarFieldContainer[float]
     seed: int
     config_json: str
-    def __init__(self, model_id: _Optional[str] = ..., name: _Optional[str] = ..., created_ns: _Optional[int] = ..., preset: _Optional[str] = ..., optimizer: _Optional[str] = ..., joint_names: _Optional[_Iterable[str]] = ..., primitives: _Optional[_Iterable[_Union[Primitive, _Mapping]]] = ..., iterations: _Optional[int] = ..., final_rmse: _Optional[float] = ..., demo_fingerprint: _Optional[str] = ..., demos: _Optional[_Iterable[str]] = ..., robot: _Optional[str] = ..., step_s: _Optional[float] = ..., curve_iteration: _Optional[_Iterable[float]] = ..., curve_rmse: _Optional[_Iterable[float]] = ..., seed: _Optional[int] = ..., config_json: _Optional[str] = ...) -> None: ...
+    def __init__(self, model_id: _Optional[str] = ..., name: _Optional[str] = ..., created_ns: _Optional[int] = ..., preset: _Optional[str] = ..., optimizer: _Optional[str] = ..., joint_names: _Optional[_Iterable[str]] = ..., primitives: _Optional[_Iterable[_Union[Primitive, _Mapping]]] = ..., iterations: _Optional[int] = ..., final_rmse: _Optional[float] = ..., take_fingerprint: _Optional[str] = ..., takes: _Optional[_Iterable[str]] = ..., robot: _Optional[str] = ..., step_s: _Optional[float] = ..., curve_iteration: _Optional[_Iterable[float]] = ..., curve_rmse: _Optional[_Iterable[float]] = ..., seed: _Optional[int] = ..., config_json: _Optional[str] = ...) -> None: ...
 
 class ModelRef(_message.Message):
     __slots__ = ("model_id",)

@@ -1,0 +1,306 @@
+"""A motion suite for tests and bench: gestures a user might teach, their variants, and
+unrelated motions that recognition must call "unknown".
+
+Every gesture is a function of time around the robot's home pose (sim/humanoid.py HOME),
+sampled at 100 Hz like a recording, and stays within the central 80 % of each joint's
+range (checked by `check_limits`). Kinds, as issue 9 lists them: single-joint
+oscillations from 0.5 to 1.5 Hz, multi-joint waves, a mirrored left/right pair, a
+one-shot reach that holds a pose, a slow hip sway, a head sweep, and two gestures that
+start from the same pose and differ only later.
+
+Honesty (never report on what was tuned on): `DEV` is the part the recipe was tuned on;
+`TEST6` and `TEST10` are disjoint from it and are what bench/ reports.
+
+Run `python bench/motion_suite.py OUTDIR` to write every gesture, variant and unknown as a
+take CSV (time + joint columns, radians) that `palro takes import` reads.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+if __package__ in (None, ""):  # run as a script: make the repository importable
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from palro_sim.humanoid import HOME, load_model  # noqa: E402
+
+RATE_HZ = 100.0  # a recording's sample rate
+STEP_S = 0.1  # the network's step (rnnpb.data.STEP_S)
+RANGE_USE = 0.8  # gestures stay within this central fraction of each joint's range
+
+_MODEL = load_model()
+NAMES: tuple[str, ...] = _MODEL.names
+LOWER, UPPER = np.asarray(_MODEL.lower, float), np.asarray(_MODEL.upper, float)
+J = {n: i for i, n in enumerate(NAMES)}
+HOME_POSE = np.array([HOME[n] for n in NAMES])
+
+
+def _ease(t, t0, t1):
+    """Smoothstep 0 -> 1 between t0 and t1 (a keyframe-like ease in / out)."""
+    s = np.clip((np.asarray(t, float) - t0) / (t1 - t0), 0.0, 1.0)
+    return s * s * (3 - 2 * s)
+
+
+def _window(t, t_in, t_out, ramp=0.8):
+    """1 between t_in + ramp and t_out - ramp, easing in and out at the ends."""
+    return _ease(t, t_in, t_in + ramp) * (1 - _ease(t, t_out - ramp, t_out))
+
+
+def _sin(t, f, phase=0.0):
+    return np.sin(2 * np.pi * f * t + phase)
+
+
+# -- gestures: name -> (duration s, f(t) -> {joint: offset from home in rad}) ------------
+def _nod_yes(t):  # single joint, 1.0 Hz
+    return {"head_tilt": 0.32 * _window(t, 0.3, 5.7) * _sin(t, 1.0)}
+
+
+def _shake_no(t):  # single joint, 0.8 Hz
+    return {"head_pan": 0.7 * _window(t, 0.3, 5.7) * _sin(t, 0.8)}
+
+
+def _wave(side):  # arm up, forearm waving at 1.5 Hz; "l" and "r" are a mirrored pair
+    def f(t):
+        up = _window(t, 0.0, 6.0, 1.2)
+        return {f"{side}_shoulder_pitch": -2.3 * up, f"{side}_shoulder_roll": 0.5 * up,
+                f"{side}_elbow": 0.5 * up + 0.45 * _window(t, 1.2, 4.8) * _sin(t - 1.2, 1.5)}
+    return f
+
+
+def _arm_swings(t):  # multi-joint: both arms swing fore and aft in anti-phase, 0.6 Hz
+    w = _window(t, 0.0, 6.0, 1.0)
+    return {"l_shoulder_pitch": w * (-0.3 + 0.8 * _sin(t, 0.6)), "r_shoulder_pitch": w * (-0.3 - 0.8 * _sin(t, 0.6)),
+            "l_elbow": 0.3 * w * (1 + _sin(t, 0.6, -np.pi / 2)) / 2, "r_elbow": 0.3 * w * (1 + _sin(t, 0.6, np.pi / 2)) / 2}
+
+
+def _bow(t):  # one-shot: bend forward at the hips with the head down, hold, come back
+    b = _ease(t, 0.5, 2.0) * (1 - _ease(t, 3.5, 5.0))
+    return {"l_hip_pitch": -0.45 * b, "r_hip_pitch": -0.45 * b, "l_ankle_pitch": 0.1 * b, "r_ankle_pitch": 0.1 * b,
+            "head_tilt": 0.35 * b, "l_shoulder_pitch": -0.3 * b, "r_shoulder_pitch": -0.3 * b}
+
+
+def _punches(t):  # alternating punches, 1.0 Hz: shoulder forward with the elbow straightening
+    w = _window(t, 0.0, 6.0, 0.8)
+    pl, pr = (1 + _sin(t, 1.0)) / 2, (1 - _sin(t, 1.0)) / 2
+    guard = _ease(t, 0.0, 0.8) * (1 - _ease(t, 5.2, 6.0))
+    return {"l_shoulder_pitch": -1.4 * guard * (0.5 + 0.5 * pl * w), "r_shoulder_pitch": -1.4 * guard * (0.5 + 0.5 * pr * w),
+            "l_elbow": 1.2 * guard * (1 - 0.8 * pl * w), "r_elbow": 1.2 * guard * (1 - 0.8 * pr * w)}
+
+
+def _head_sweep(t):  # slow sweep across the field of view, 0.25 Hz, with a small tilt
+    w = _window(t, 0.0, 8.0, 1.0)
+    return {"head_pan": 0.95 * w * _sin(t, 0.25), "head_tilt": -0.15 * w * (1 - np.cos(2 * np.pi * 0.25 * t)) / 2}
+
+
+def _reach_hold(t):  # one-shot reach forward with the right hand, then hold the pose to the end
+    r = _ease(t, 0.3, 2.2)
+    return {"r_shoulder_pitch": -1.5 * r, "r_elbow": -0.1 * r, "r_shoulder_roll": 0.2 * _ease(t, 1.0, 2.5),
+            "head_tilt": 0.2 * _ease(t, 1.2, 2.6)}
+
+
+def _hip_sway(t):  # slow sway of the hips over each foot (feet flat), 0.5 Hz
+    s = 0.14 * _window(t, 0.0, 6.0, 1.0) * _sin(t, 0.5)
+    return {"l_hip_roll": -s, "r_hip_roll": s, "l_ankle_roll": s, "r_ankle_roll": -s,
+            "l_shoulder_roll": 0.7 * s, "r_shoulder_roll": -0.7 * s}  # the arms follow the sway
+
+
+def _point(kind):  # same start (right arm forward to -1.4 by 2 s), then up or out to the side
+    def f(t):
+        fwd = _ease(t, 0.2, 2.0)
+        later = _ease(t, 2.4, 4.0) * (1 - _ease(t, 5.2, 6.4))
+        d = {"r_shoulder_pitch": -1.4 * fwd * (1 - _ease(t, 5.2, 6.4)), "r_elbow": -0.1 * fwd}
+        if kind == "up":
+            d["r_shoulder_pitch"] = d["r_shoulder_pitch"] - 1.1 * later
+            d["head_tilt"] = -0.3 * later
+        else:
+            d["r_shoulder_roll"] = 1.2 * later
+            d["head_pan"] = -0.6 * later
+        return d
+    return f
+
+
+def _arm_wave_chain(t):  # multi-joint travelling wave: shoulder roll leads the elbow by a quarter period, 0.7 Hz
+    w = _window(t, 0.0, 7.0, 1.0)
+    return {"l_shoulder_roll": 0.9 * w * (1 + _sin(t, 0.7)) / 2, "l_elbow": 0.8 * w * (1 + _sin(t, 0.7, -np.pi / 2)) / 2,
+            "r_shoulder_roll": 0.9 * w * (1 + _sin(t, 0.7, -np.pi)) / 2,
+            "r_elbow": 0.8 * w * (1 + _sin(t, 0.7, -1.5 * np.pi)) / 2}
+
+
+def _knee_bounce(t):  # squat bounce at 1.2 Hz (hip -s, knee 2s, ankle -s keeps the torso upright)
+    s = 0.12 * _window(t, 0.0, 6.0, 1.0) * (1 - np.cos(2 * np.pi * 1.2 * t)) / 2
+    return {"l_hip_pitch": -s, "r_hip_pitch": -s, "l_knee": 2 * s, "r_knee": 2 * s, "l_ankle_pitch": -s, "r_ankle_pitch": -s}
+
+
+def _shrug(t):  # both shoulders out and elbows in together, 0.5 Hz, three times
+    s = _window(t, 0.0, 6.0, 0.6) * (1 - np.cos(2 * np.pi * 0.5 * t)) / 2
+    return {"l_shoulder_roll": 0.6 * s, "r_shoulder_roll": 0.6 * s, "l_elbow": 0.9 * s, "r_elbow": 0.9 * s,
+            "head_tilt": -0.15 * s}
+
+
+GESTURES: dict[str, tuple[float, Callable]] = {
+    "nod_yes": (6.0, _nod_yes),
+    "shake_no": (6.0, _shake_no),
+    "wave_right": (6.0, _wave("r")),
+    "wave_left": (6.0, _wave("l")),
+    "arm_swings": (6.0, _arm_swings),
+    "bow": (5.5, _bow),
+    "punches": (6.0, _punches),
+    "head_sweep": (8.0, _head_sweep),
+    "reach_hold": (5.0, _reach_hold),
+    "hip_sway": (6.0, _hip_sway),
+    "point_up": (6.5, _point("up")),
+    "point_side": (6.5, _point("side")),
+    "arm_wave_chain": (7.0, _arm_wave_chain),
+    "knee_bounce": (6.0, _knee_bounce),
+    "shrug": (6.0, _shrug),
+}
+
+# The recipe was tuned on DEV only; TEST6 ⊂ TEST10 are disjoint from DEV (bench reports these).
+DEV = ("nod_yes", "wave_right", "bow", "head_sweep", "shrug")
+TEST10 = ("shake_no", "wave_left", "arm_swings", "punches", "reach_hold", "hip_sway", "point_up", "point_side",
+          "arm_wave_chain", "knee_bounce")
+TEST6 = ("shake_no", "wave_left", "punches", "hip_sway", "point_up", "point_side")
+
+
+# -- unrelated motions: recognition must call these "unknown" ----------------------------
+def _twitch(t):  # a short jerk of the left elbow, then rest
+    return {"l_elbow": 0.5 * np.exp(-((t - 1.5) / 0.15) ** 2)}
+
+
+def _squat(t):  # a deep slow squat with the arms forward
+    s = 0.35 * (1 - np.cos(2 * np.pi * 0.3 * t)) / 2
+    return {"l_hip_pitch": -s, "r_hip_pitch": -s, "l_knee": 2 * s, "r_knee": 2 * s, "l_ankle_pitch": -s,
+            "r_ankle_pitch": -s, "l_shoulder_pitch": -3 * s, "r_shoulder_pitch": -3 * s}
+
+
+def _random_smooth(seed):  # a few joints following random slow sines: a motion nobody taught
+    rng = np.random.default_rng(seed)
+    joints = rng.choice([n for n in NAMES if "hip" not in n and "knee" not in n and "ankle" not in n], 3, replace=False)
+    room = np.minimum(HOME_POSE - (LOWER + 0.1 * (UPPER - LOWER)), (UPPER - 0.1 * (UPPER - LOWER)) - HOME_POSE)
+    spec = [(str(j), rng.uniform(0.4, 0.9) * room[J[j]], rng.uniform(0.3, 1.3), rng.uniform(0, 2 * np.pi))
+            for j in joints]
+
+    def f(t):
+        w = _window(t, 0.0, 6.0, 0.8)
+        return {j: a * w * np.sin(2 * np.pi * fr * t + ph) for j, a, fr, ph in spec}
+    return f
+
+
+def _salute(t):  # right hand to the forehead and hold
+    s = _ease(t, 0.3, 1.8) * (1 - _ease(t, 4.0, 5.5))
+    return {"r_shoulder_pitch": -2.0 * s, "r_shoulder_roll": 0.9 * s, "r_elbow": 1.5 * s}
+
+
+def _left_leg_lift(t):  # lift the left knee a little, shifting the weight (slowly) to the right foot
+    s = _ease(t, 0.5, 2.0) * (1 - _ease(t, 4.0, 5.5))
+    return {"l_hip_roll": 0.08 * s, "r_hip_roll": -0.08 * s, "l_ankle_roll": -0.08 * s, "r_ankle_roll": 0.08 * s,
+            "l_hip_pitch": -0.25 * s, "l_knee": 0.5 * s, "l_ankle_pitch": -0.25 * s}
+
+
+UNKNOWN: dict[str, tuple[float, Callable]] = {
+    "twitch": (4.0, _twitch),
+    "squat": (6.0, _squat),
+    "salute": (5.5, _salute),
+    "leg_lift": (5.5, _left_leg_lift),
+    **{f"random_{s}": (6.0, _random_smooth(s)) for s in range(6)},
+}
+
+
+# -- sampling ------------------------------------------------------------------------
+def _sample(spec: tuple[float, Callable], rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
+    dur, f = spec
+    t = np.arange(int(round(dur * rate_hz)) + 1) / rate_hz
+    x = np.tile(HOME_POSE, (len(t), 1))
+    for joint, v in f(t).items():
+        x[:, J[joint]] += v
+    return t, x
+
+
+def gesture(name: str, rate_hz: float = RATE_HZ) -> tuple[np.ndarray, np.ndarray]:
+    """(times s (T,), positions rad (T, 20)) of a suite gesture or unknown motion."""
+    spec = GESTURES.get(name) or UNKNOWN.get(name)
+    if spec is None:
+        raise KeyError(f"no suite motion {name!r}; known: {', '.join([*GESTURES, *UNKNOWN])}")
+    return _sample(spec, rate_hz)
+
+
+def at_steps(name: str) -> np.ndarray:
+    """(T, 20) radians at the network's 0.1 s step (what training sees)."""
+    return gesture(name, 1.0 / STEP_S)[1]
+
+
+def to_scaled(x: np.ndarray) -> np.ndarray:
+    """Radians -> [0, 1] of each joint's range (rnnpb.data.JointScaling with the robot's limits)."""
+    return (np.asarray(x, float) - LOWER) / (UPPER - LOWER)
+
+
+def check_limits(x: np.ndarray, use: float = RANGE_USE) -> list[str]:
+    """Joints of x (T, 20) rad that leave the central `use` fraction of their range."""
+    lo = LOWER + (1 - use) / 2 * (UPPER - LOWER)
+    hi = UPPER - (1 - use) / 2 * (UPPER - LOWER)
+    return [n for j, n in enumerate(NAMES) if x[:, j].min() < lo[j] - 1e-9 or x[:, j].max() > hi[j] + 1e-9]
+
+
+# -- variants (a take the user repeats: a little noisy, faster or slower, bigger or smaller) --
+def time_warp(x: np.ndarray, factor: float) -> np.ndarray:
+    """Play (T, N) at `factor` × speed (1.1 = 10 % faster and shorter), by linear interpolation."""
+    T = len(x)
+    src = np.arange(0, T - 1 + 1e-9, factor)
+    return np.stack([np.interp(src, np.arange(T), x[:, j]) for j in range(x.shape[1])], 1)
+
+
+def amplitude(x: np.ndarray, gain: float) -> np.ndarray:
+    """Scale the excursion around the start pose by `gain`."""
+    return x[0] + gain * (x - x[0])
+
+
+def variants(x: np.ndarray, seed: int = 0, noise_rad: float = 0.01) -> dict[str, np.ndarray]:
+    """The suite's variants of a (T, 20) radian motion: noise, ±10 % time warp, ±10 % amplitude."""
+    rng = np.random.default_rng(seed)
+    return {"noise": x + rng.normal(0.0, noise_rad, x.shape), "warp_0.9": time_warp(x, 0.9),
+            "warp_1.1": time_warp(x, 1.1), "amp_0.9": amplitude(x, 0.9), "amp_1.1": amplitude(x, 1.1)}
+
+
+def write_csvs(out: Path) -> list[Path]:
+    """Every gesture, its variants and every unknown as take CSVs in `out`."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+
+    def put(name, t, x):
+        lines = ["time," + ",".join(NAMES)] + [",".join([repr(float(a)), *(repr(float(v)) for v in row)])
+                                                for a, row in zip(t, x)]
+        p = out / f"{name}.csv"
+        p.write_text("\n".join(lines) + "\n")
+        written.append(p)
+
+    for name in [*GESTURES, *UNKNOWN]:
+        t, x = gesture(name)
+        put(name, t, x)
+        if name in GESTURES:
+            for vname, v in variants(x, seed=sum(map(ord, name))).items():
+                put(f"{name}__{vname}", np.arange(len(v)) / RATE_HZ, v)
+    return written
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    bad = {n: check_limits(gesture(n)[1]) for n in [*GESTURES, *UNKNOWN]}
+    bad = {n: js for n, js in bad.items() if js}
+    if bad:
+        print(f"outside {RANGE_USE:.0%} of the range: {bad}", file=sys.stderr)
+        return 1
+    if not argv:
+        print(f"{len(GESTURES)} gestures, {len(UNKNOWN)} unknown motions, all within {RANGE_USE:.0%} of each joint's "
+              "range; give a directory to write them as CSVs")
+        return 0
+    print(f"wrote {len(write_csvs(Path(argv[0])))} CSVs to {argv[0]}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,502 @@
+"""`palro coordinator`: learns a complex behaviour from good/bad (section 2.2).
+
+Read top to bottom:
+
+1. `palro/<robot>/coordinator/learn` (worker thread) checks the request,
+   gets the model's info over the bus (its primitives' PB vectors are the
+   states' and actions' meaning), loads or creates the task's table for that
+   model, and starts the run thread. A task's table belongs to its model:
+   moving a task to another model is explicit (`new_model`).
+2. The run thread plays trials. Per step: the state from the state design,
+   an ε-greedy action (Step 3), the primitive played through the generator
+   (`palro/<robot>/generator/play`), then a wait for the step's reward
+   (`palro/<robot>/reward`). The step waiting is published on
+   `palro/<robot>/coordinator/step`.
+3. A reward is matched to the active step in the subscriber callback: one
+   for an older step, for no active step or for a step already rewarded is
+   ignored and counted, never applied elsewhere; a non-finite or zero value
+   is refused. The sign decides good/bad; the task's R (Table 2) is applied.
+4. Eq. (6) updates Q, the record is saved crash-safe, and only then is the
+   step status published with the reward applied (the acknowledgement).
+   A coordinator killed at any moment resumes the run, its trial count, the
+   trial in progress and its table, when started again.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from palro.v1 import common_pb2, coordinator_pb2, generator_pb2, trainer_pb2
+from palro_svc import bus
+from palro_svc.bus.keys import RobotKeys
+from palro_svc.coordinator.qlearning import QTable, StateDesign, greedy_sequence, is_greedy, q_update, select_action
+from palro_svc.coordinator.table_store import TableStore, TaskParams, TaskRecord, check_task_name
+from palro_svc.errors import BadRequest, Busy, BusError, Conflict, PalroError
+from palro_svc.paths import data_dir
+
+log = logging.getLogger("palro.coordinator")
+
+COUNTERS = ("applied", "stale", "duplicate", "no_active_step", "refused", "timeouts")
+# After this many steps in a row without a reward nobody is judging: the run
+# pauses instead of playing trials forever (see docs/coordinator.md).
+MAX_SILENT_STEPS = 3
+
+
+@dataclass
+class CoordinatorConfig:
+    data_dir: Path | None = None
+    status_hz: float = 2.0
+    # How long a resumed run waits for the generator to be on the bus.
+    resume_wait_s: float = 60.0
+
+
+@dataclass
+class _Active:
+    """The step that may be rewarded now."""
+
+    task: str
+    trial: int
+    step: int
+    reward: coordinator_pb2.Reward | None = None
+
+
+def _counters_msg(c: dict) -> coordinator_pb2.RewardCounters:
+    return coordinator_pb2.RewardCounters(**{k: int(c.get(k, 0)) for k in COUNTERS})
+
+
+class CoordinatorService:
+    def __init__(self, session, robot: str, config: CoordinatorConfig):
+        self.session = session
+        self.config = config
+        self.keys = RobotKeys(robot)
+        self.store = TableStore(data_dir(config.data_dir) / robot / "coordinator")
+        self.refusals = bus.Refusals(log)
+        self._cond = threading.Condition()
+        self._active: _Active | None = None
+        self._rewarded: dict[tuple[str, int, int], bool] = {}  # recent steps already answered
+        self._idle_counters = {k: 0 for k in COUNTERS}        # rewards while no task runs
+        self._rec: TaskRecord | None = None
+        self._design: StateDesign | None = None
+        self._status = coordinator_pb2.StepStatus(phase="idle")
+        self._run_thread: threading.Thread | None = None
+        self._stop_run = threading.Event()
+        self._streak = 0
+        self._last_ignored_pub = 0.0
+        self._status_pub = bus.publisher(session, self.keys.coordinator("step"), coordinator_pb2.StepStatus,
+                                         bus.EVENT)
+        self._trial_pub = bus.publisher(session, self.keys.coordinator("trial"), coordinator_pb2.TrialResult,
+                                        bus.EVENT)
+
+    # -- rewards (zenoh's thread: short) -------------------------------------
+    def on_reward(self, msg: coordinator_pb2.Reward) -> None:
+        with self._cond:
+            counters = self._rec.counters if self._rec is not None else self._idle_counters
+            act = self._active
+            if not math.isfinite(msg.value) or msg.value == 0.0:
+                counters["refused"] = counters.get("refused", 0) + 1
+                self.refusals.refuse("reward", f"value {msg.value!r} is neither good (> 0) nor bad (< 0)")
+                return
+            task = msg.task or (act.task if act is not None else "")
+            if msg.HasField("trial") and msg.HasField("step") and (task, msg.trial, msg.step) in self._rewarded:
+                why = "duplicate"
+            elif act is None or (msg.task and msg.task != act.task):
+                why = "no_active_step"
+            else:
+                trial = msg.trial if msg.HasField("trial") else act.trial
+                step = msg.step if msg.HasField("step") else act.step
+                if (trial, step) != (act.trial, act.step):
+                    why = "duplicate" if (act.task, trial, step) in self._rewarded else "stale"
+                elif act.reward is not None:
+                    why = "duplicate"
+                else:
+                    act.reward = msg
+                    self._cond.notify_all()
+                    return
+            counters[why] = counters.get(why, 0) + 1
+        log.info("reward %+g from %s ignored: %s", msg.value, msg.source or "?", why.replace("_", " "))
+        # The counters reach the sender in the next status; a flood of bad
+        # rewards must not become a flood of statuses.
+        now = time.monotonic()
+        if now - self._last_ignored_pub > 0.1:
+            self._last_ignored_pub = now
+            self._publish()
+
+    # -- queries -------------------------------------------------------------
+    def handle_learn(self, req: coordinator_pb2.LearnRequest) -> coordinator_pb2.TaskInfo:
+        task = check_task_name(req.task)
+        if self._running():
+            raise Busy(f"the coordinator is running task {self._rec.task!r}: `palro compose stop` first")
+        info = self._model_info(req.model_id or self.store.current_model(task) or "latest")
+        current = self.store.current_model(task)
+        if current is not None and current != info.model_id and not req.new_model:
+            raise Conflict(f"task {task!r} was learned on model {current}; its table does not fit model "
+                           f"{info.model_id}'s PB vectors: pass --new-model to start the task on it "
+                           f"(the old table is kept)")
+        rec = self._load_or_create(task, info, req)
+        self._check_generator()
+        self.store.save(rec)
+        until = rec.table.trials + req.trials if req.trials else 0
+        active = {"task": task, "model_id": rec.model_id, "until_trial": until,
+                  "stop_after_successes": int(req.stop_after_successes)}
+        self.store.save_active(active)
+        self._start_run(rec, active)
+        return self._task_info(rec)
+
+    def handle_stop(self, _req) -> coordinator_pb2.StepStatus:
+        self._stop_run.set()
+        self.store.save_active(None)
+        with self._cond:
+            self._cond.notify_all()
+        thread = self._run_thread
+        if thread is not None:
+            thread.join(120)
+        return self.status()
+
+    def handle_state(self, _req) -> coordinator_pb2.StepStatus:
+        return self.status()
+
+    def handle_show(self, req: coordinator_pb2.TaskRef) -> coordinator_pb2.TaskInfo:
+        task = check_task_name(req.task)
+        with self._cond:
+            if self._rec is not None and self._rec.task == task and req.model_id in ("", self._rec.model_id):
+                return self._task_info(self._rec)
+        return self._task_info(self.store.load(task, req.model_id or None))
+
+    def handle_tasks(self, _req) -> coordinator_pb2.TaskList:
+        out = coordinator_pb2.TaskList()
+        for task in self.store.tasks():
+            try:
+                info = self._task_info(self.store.load(task))
+            except (PalroError, ValueError, KeyError) as exc:
+                log.warning("task %s unreadable: %s", task, exc)
+                continue
+            del info.q[:]
+            del info.trial_success[:]
+            out.tasks.append(info)
+        return out
+
+    def handle_play(self, req: coordinator_pb2.ComposePlayRequest) -> generator_pb2.PlayReply:
+        """The greedy policy, played once as one sequence on the robot."""
+        task = check_task_name(req.task)
+        if self._running():
+            raise Busy(f"the coordinator is learning task {self._rec.task!r}: `palro compose stop` first")
+        rec = self.store.load(task)
+        if not 0.0 <= req.teacher_ratio <= 1.0:
+            raise BadRequest(f"teacher ratio must be within [0, 1], not {req.teacher_ratio:g}")
+        design = StateDesign(rec.params.state_design, rec.params.length, rec.table.actions)
+        names = [rec.table.actions[a] for a in greedy_sequence(rec.table, design)]
+        self._check_generator()
+        play = generator_pb2.PlayRequest(model_id=rec.model_id, primitives=names,
+                                         teacher_ratio=req.teacher_ratio or rec.params.teacher_ratio,
+                                         tag=f"compose {task}")
+        return self._call(self.keys.generator("play"), play, generator_pb2.PlayReply, 60.0)
+
+    # -- helpers -------------------------------------------------------------
+    def _running(self) -> bool:
+        return self._run_thread is not None and self._run_thread.is_alive()
+
+    def _call(self, key, req, reply_type, timeout=15.0):
+        try:
+            return bus.call(self.session, key, req, reply_type, timeout)
+        except BusError:
+            raise BusError(f"no answer on {key}: is its service running?") from None
+
+    def _model_info(self, model_id: str) -> trainer_pb2.ModelInfo:
+        from palro_svc.trainer.models import model_info
+
+        return model_info(self.session, model_id)
+
+    def _check_generator(self) -> None:
+        if not bus.alive_keys(self.session, self.keys.alive("generator"), timeout=1.0):
+            raise BusError(f"no generator on the bus for robot {self.keys.robot!r}: start `palro generator`")
+
+    def _load_or_create(self, task: str, info: trainer_pb2.ModelInfo, req) -> TaskRecord:
+        names = [p.name for p in info.primitives]
+        if len(names) < 2:
+            raise BadRequest(f"model {info.model_id} has {len(names)} primitive(s): composing needs at least 2")
+        # --reset: a fresh table, written only once the request is valid.
+        if self.store.exists(task, info.model_id) and not req.reset:
+            rec = self.store.load(task, info.model_id)
+            p = rec.params
+            if req.length and req.length != p.length:
+                raise Conflict(f"task {task!r} has length {p.length}, not {req.length}: use another task name "
+                               "or --reset")
+            if req.state_design and req.state_design != p.state_design:
+                raise Conflict(f"task {task!r} uses state design {p.state_design!r}: its table has no "
+                               f"{req.state_design!r} states; use another task name or --reset")
+            if rec.table.actions != names:
+                raise Conflict(f"model {info.model_id}'s primitives changed since task {task!r} was made")
+        else:
+            if not req.length:
+                raise BadRequest(f"task {task!r} is new: give its --length")
+            p = TaskParams(length=req.length, state_design=req.state_design or "step")
+            design = StateDesign(p.state_design, p.length, names)
+            rec = TaskRecord(task, info.model_id, p, QTable.zeros(design.states, names),
+                             [list(x.pb) for x in info.primitives], {k: 0 for k in COUNTERS})
+        # Settings that do not change the table's shape may change between runs.
+        q = p.q
+        for name in ("alpha", "gamma", "epsilon", "reward_good", "reward_bad", "seed"):
+            if req.HasField(name):
+                setattr(q, name, getattr(req, name))
+        if req.on_bad:
+            p.on_bad = req.on_bad
+        if req.on_timeout:
+            p.on_timeout = req.on_timeout
+        if req.reward_timeout_s:
+            p.reward_timeout_s = req.reward_timeout_s
+        if req.teacher_ratio:
+            p.teacher_ratio = req.teacher_ratio
+        for name in ("alpha", "gamma", "epsilon", "reward_good", "reward_bad"):
+            if not math.isfinite(getattr(q, name)):
+                raise BadRequest(f"{name} must be finite")
+        p.validate()
+        return rec
+
+    def _task_info(self, rec: TaskRecord) -> coordinator_pb2.TaskInfo:
+        p, t = rec.params, rec.table
+        design = StateDesign(p.state_design, p.length, t.actions)
+        return coordinator_pb2.TaskInfo(
+            task=rec.task, model_id=rec.model_id, length=p.length, state_design=p.state_design, on_bad=p.on_bad,
+            alpha=p.q.alpha, gamma=p.q.gamma, epsilon=p.q.epsilon, reward_good=p.q.reward_good,
+            reward_bad=p.q.reward_bad, states=t.states, actions=t.actions, q=t.q.ravel().tolist(),
+            trials=t.trials, trial_success=t.trial_success,
+            greedy=[t.actions[a] for a in greedy_sequence(t, design)], counters=_counters_msg(rec.counters),
+            updates=t.updates, updated_ns=rec.updated_ns, pb=[v for row in rec.pb for v in row])
+
+    # -- status --------------------------------------------------------------
+    def status(self) -> coordinator_pb2.StepStatus:
+        with self._cond:
+            st = coordinator_pb2.StepStatus()
+            st.CopyFrom(self._status)
+            rec = self._rec
+            st.counters.CopyFrom(_counters_msg(rec.counters if rec is not None else self._idle_counters))
+            if rec is not None:
+                st.trials_done = rec.table.trials
+                st.successes = sum(rec.table.trial_success)
+                st.success_streak = self._streak
+        st.stamp_ns = time.time_ns()
+        return st
+
+    def _set(self, **fields) -> None:
+        with self._cond:
+            for k, v in fields.items():
+                if isinstance(v, list):
+                    getattr(self._status, k)[:] = v
+                else:
+                    setattr(self._status, k, v)
+        self._publish()
+
+    def _publish(self) -> None:
+        self._status_pub.put(self.status())
+
+    def run_status(self, stop: threading.Event) -> None:
+        while not stop.wait(1.0 / self.config.status_hz):
+            self._publish()
+
+    # -- the run -------------------------------------------------------------
+    def resume(self, stop: threading.Event) -> None:
+        """After a crash or a restart: go on with the run active.json names."""
+        active = self.store.load_active()
+        if not active:
+            return
+        try:
+            rec = self.store.load(active["task"], active["model_id"])
+        except (PalroError, ValueError, KeyError) as exc:
+            log.error("cannot resume task %s: %s", active.get("task"), exc)
+            return
+        deadline = time.monotonic() + self.config.resume_wait_s
+        while not stop.is_set():
+            try:
+                self._check_generator()
+                break
+            except BusError as exc:
+                if time.monotonic() > deadline:
+                    log.error("not resuming task %s: %s", rec.task, exc)
+                    self._set(phase="idle", message=f"not resumed: {exc}")
+                    return
+                stop.wait(0.5)
+        log.info("resuming task %s on model %s at trial %d (step %d)", rec.task, rec.model_id,
+                 rec.table.trials + 1, len(rec.played))
+        self._start_run(rec, active)
+
+    def _start_run(self, rec: TaskRecord, active: dict) -> None:
+        self._stop_run.clear()
+        design = StateDesign(rec.params.state_design, rec.params.length, rec.table.actions)
+        with self._cond:
+            self._rec, self._design = rec, design
+            self._streak = 0
+            for ok in reversed(rec.table.trial_success):
+                if not ok:
+                    break
+                self._streak += 1
+        self._set(phase="playing", task=rec.task, model_id=rec.model_id, length=rec.params.length,
+                  actions=rec.table.actions, mode="learn", state_design=rec.params.state_design,
+                  on_bad=rec.params.on_bad, message="")
+        self._run_thread = threading.Thread(target=self._run, args=(rec, design, active), name="run", daemon=True)
+        self._run_thread.start()
+
+    def _run(self, rec: TaskRecord, design: StateDesign, active: dict) -> None:
+        p = rec.params
+        rng = np.random.default_rng(p.q.seed)
+        if rec.rng_state:
+            rng.bit_generator.state = rec.rng_state
+        message, silent = "", 0
+        try:
+            while not self._stop_run.is_set():
+                until, enough = active.get("until_trial", 0), active.get("stop_after_successes", 0)
+                if until and rec.table.trials >= until:
+                    message = f"ran to trial {until}"
+                    break
+                if enough and self._streak >= enough:
+                    message = f"{self._streak} successful trials in a row"
+                    break
+                if rec.current_trial != rec.table.trials + 1:
+                    rec.current_trial, rec.played, rec.rewards = rec.table.trials + 1, [], []
+                result = self._trial(rec, design, rng)
+                if result is None:
+                    break  # stopped mid-trial: it goes on from its next step when resumed
+                silent = silent + result[1] if result[1] else 0
+                if silent >= MAX_SILENT_STEPS:
+                    message = f"no reward for {silent} steps in a row: paused (is anyone judging?)"
+                    break
+        except PalroError as exc:
+            message = f"stopped: {exc}"
+            log.error("task %s: %s", rec.task, exc)
+        finally:
+            with self._cond:
+                self._active = None
+            if not self._stop_run.is_set():
+                self.store.save_active(None)
+            self._set(phase="done" if message else "idle", message=message, deadline_ns=0)
+            log.info("task %s: run ended (%s)", rec.task, message or "stopped")
+
+    def _trial(self, rec: TaskRecord, design: StateDesign, rng) -> tuple[bool, int] | None:
+        """Play the current trial from its next step; None if stopped.
+        Returns (success, steps that timed out)."""
+        p, t, trial = rec.params, rec.table, rec.current_trial
+        timeouts = 0
+        t0 = time.monotonic()
+        while len(rec.played) < p.length:
+            k = len(rec.played)
+            last = rec.played[-1] if rec.played else None
+            s = design.state(k, last)
+            q_before = t.q[s].tolist()
+            a = select_action(t.q[s], p.q.epsilon, rng)
+            name = t.actions[a]
+            with self._cond:
+                self._active = _Active(rec.task, trial, k)
+            self._set(phase="playing", trial=trial, step=k, state=t.states[s], action=a, primitive=name,
+                      explored=not is_greedy(t.q[s], a), q=q_before, played=[t.actions[i] for i in rec.played],
+                      deadline_ns=0)
+            self._play(rec, name)
+            deadline = time.time() + p.reward_timeout_s
+            self._set(phase="waiting", deadline_ns=int(deadline * 1e9))
+            with self._cond:
+                while self._active.reward is None and not self._stop_run.is_set() and time.time() < deadline:
+                    self._cond.wait(min(0.5, max(deadline - time.time(), 0.01)))
+                reward = self._active.reward
+                if reward is not None:
+                    self._rewarded[(rec.task, trial, k)] = True
+                if len(self._rewarded) > 1000:
+                    self._rewarded.pop(next(iter(self._rewarded)))
+                if reward is None and self._stop_run.is_set():
+                    self._active = None
+                    return None
+                self._active = None
+            if reward is None:
+                timeouts += 1
+                with self._cond:
+                    rec.counters["timeouts"] = rec.counters.get("timeouts", 0) + 1
+                good, r = False, (p.q.reward_bad if p.on_timeout == "bad" else 0.0)
+                update = p.on_timeout == "bad"
+            else:
+                good = reward.value > 0
+                r, update = (p.q.reward_good if good else p.q.reward_bad), True
+            ends_trial = (not good and p.on_bad == "restart") or k + 1 == p.length
+            if update:
+                # Step 5, eq. (6); a bad step that ends the trial is terminal.
+                s_next = None if ends_trial else design.next_state(k, a)
+                q_update(t.q, s, a, r, s_next, p.q.alpha, p.q.gamma)
+                t.updates += 1
+            rec.played.append(a)
+            rec.rewards.append(r if reward is not None else 0.0)
+            success = None
+            if ends_trial:
+                success = len(rec.played) == p.length and all(v > 0 for v in rec.rewards)
+                t.trials += 1
+                t.trial_success.append(success)
+                played, rewards = list(rec.played), list(rec.rewards)
+                rec.current_trial, rec.played, rec.rewards = 0, [], []
+            rec.rng_state = rng.bit_generator.state
+            rec.updated_ns = time.time_ns()
+            with self._cond:
+                # Counted and saved under the lock: no status can show the
+                # reward applied before it is on disk.
+                if update:
+                    rec.counters["applied"] = rec.counters.get("applied", 0) + 1
+                self.store.save(rec)
+                if success is not None:
+                    self._streak = self._streak + 1 if success else 0
+            self._set(phase="waiting" if success is None else "playing", last_reward=r, q=t.q[s].tolist(),
+                      deadline_ns=0)
+            if success is not None:
+                self._trial_pub.put(coordinator_pb2.TrialResult(
+                    task=rec.task, model_id=rec.model_id, trial=trial, played=[t.actions[i] for i in played],
+                    rewards=rewards, success=success, restarted=len(played) < p.length,
+                    duration_s=time.monotonic() - t0))
+                log.info("trial %d: %s %s", trial, "-".join(t.actions[i] for i in played),
+                         "success" if success else "failed")
+                return success, timeouts
+            if self._stop_run.is_set():
+                return None
+        return False, timeouts
+
+    def _play(self, rec: TaskRecord, name: str) -> None:
+        from palro_svc.generator.client import play
+
+        req = generator_pb2.PlayRequest(model_id=rec.model_id, primitives=[name],
+                                        teacher_ratio=rec.params.teacher_ratio, tag=f"compose {rec.task}")
+        play(self.session, self.keys.robot, req)
+
+
+def run(bus_config: bus.BusConfig, config: CoordinatorConfig, stop: threading.Event) -> None:
+    with bus.open_session(bus_config) as session:
+        svc = CoordinatorService(session, bus_config.robot, config)
+        k, r = svc.keys, svc.refusals
+        sub = bus.subscribe(session, k.reward, coordinator_pb2.Reward, svc.on_reward, r)
+        served = [
+            bus.serve(session, k.coordinator("learn"), coordinator_pb2.LearnRequest, svc.handle_learn, r,
+                      worker=True),
+            bus.serve(session, k.coordinator("stop"), coordinator_pb2.ComposeStopRequest, svc.handle_stop, r,
+                      worker=True),
+            bus.serve(session, k.coordinator("play"), coordinator_pb2.ComposePlayRequest, svc.handle_play, r,
+                      worker=True),
+            bus.serve(session, k.coordinator("state"), common_pb2.Empty, svc.handle_state, r),
+            bus.serve(session, k.coordinator("show"), coordinator_pb2.TaskRef, svc.handle_show, r),
+            bus.serve(session, k.coordinator("tasks"), common_pb2.Empty, svc.handle_tasks, r),
+        ]
+        token = bus.declare_alive(session, k.alive("coordinator"))
+        log.info("coordinator up for robot %s, tables in %s", k.robot, svc.store.root)
+        status = threading.Thread(target=svc.run_status, args=(stop,), name="status", daemon=True)
+        status.start()
+        svc.resume(stop)
+        try:
+            stop.wait()
+        finally:
+            svc._stop_run.set()
+            with svc._cond:
+                svc._cond.notify_all()
+            if svc._run_thread is not None:
+                svc._run_thread.join(10)
+            token.undeclare()
+            for s in served:
+                s.undeclare()
+            sub.undeclare()
+            log.info("coordinator stopping")

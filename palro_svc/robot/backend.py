@@ -1,0 +1,99 @@
+"""The robot contract: one class that the emulator and any hardware adapter implement.
+
+`palro_svc.robot.node` speaks the bus protocol (modes, safety, watchdog,
+states, status) for any `RobotBackend`. The PyBullet emulator
+(`palro_sim.pybullet_backend`) and the numpy skeleton
+(`palro_svc.robot.skeleton`) implement it; a hardware adapter implements the
+four required methods against its servos and reuses the node unchanged.
+
+Everything an adapter must or may provide is declared here:
+- attributes, set by the adapter's constructor or as class attributes;
+- required methods (abstract): `read`, `command`, `set_compliant`, `advance`;
+- optional methods, whose default raises `Unsupported`: `render_png`,
+  `set_guide`; and `close`, whose default does nothing. The node asks
+  `supports(name)` before offering an optional capability on the bus.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+
+from palro_svc.errors import Unsupported
+from palro_svc.robot.model import RobotModel
+
+
+@dataclass
+class Measured:
+    position: np.ndarray  # (N,) rad
+    velocity: np.ndarray  # (N,) rad/s
+    effort: np.ndarray    # (N,) N·m
+    torso_tilt: float     # rad from vertical; nan when the robot has no IMU
+
+
+class RenderUnsupported(Unsupported):
+    """This robot (or this machine) cannot render images."""
+
+
+OPTIONAL = ("render_png", "set_guide")
+
+
+class RobotBackend(ABC):
+    """One robot. Called from a single thread (the node's control loop),
+    except `render_png` (see there)."""
+
+    # -- attributes ----------------------------------------------------------
+    # The joints, limits and URDF (`RobotModel`); limits of every target come from here.
+    model: RobotModel
+    # Torso tilt beyond which the robot counts as fallen, rad.
+    upright_threshold: float = 0.5
+    # Emulators: advance() simulates time, so the node paces it against the wall
+    # clock (False for hardware, whose time is the wall clock).
+    simulated: bool = False
+    # The physics step, for backends that have one (s); else the node's control rate.
+    physics_dt: float | None = None
+
+    # -- required ------------------------------------------------------------
+    @abstractmethod
+    def read(self) -> Measured:
+        """The joints as measured now, in the model's joint order."""
+
+    @abstractmethod
+    def command(self, position: np.ndarray) -> None:
+        """Send position targets that the node's SafetyFilter already made safe."""
+
+    @abstractmethod
+    def set_compliant(self, compliant: bool) -> None:
+        """Teach mode: make joints back-drivable (True) or stiff again (False)."""
+
+    @abstractmethod
+    def advance(self, dt: float) -> None:
+        """Let `dt` seconds of robot time pass. The emulator steps its physics;
+        hardware does nothing, as its time passes by itself."""
+
+    # -- optional --------------------------------------------------------------
+    def render_png(self, width: int, height: int, yaw: float, pitch: float, distance: float) -> bytes:
+        """A PNG of the robot seen from a camera orbiting its torso (degrees, metres).
+
+        Called on a thread of its own while the control loop runs (never on
+        the loop: a render may take a second, control must not wait), one
+        call at a time: draw from state that is safe to read there. The
+        emulator renders a snapshot of its last physics step in a separate
+        process."""
+        raise RenderUnsupported("this robot has no renderer")
+
+    def set_guide(self, position: np.ndarray | None) -> None:
+        """Teach mode on an emulator: where a virtual demonstrator's hand pulls
+        the compliant joints (None lets go). Hardware is moved by a real hand."""
+        raise Unsupported("this robot has no virtual demonstrator")
+
+    def close(self) -> None:
+        """Release the robot (servos off or holding, connections closed)."""
+
+    def supports(self, name: str) -> bool:
+        """Whether an optional method of OPTIONAL is implemented by this backend."""
+        if name not in OPTIONAL:
+            raise ValueError(f"{name!r} is not an optional backend method")
+        return getattr(type(self), name) is not getattr(RobotBackend, name)

@@ -1,0 +1,429 @@
+"""The robot on the bus: the protocol side of the emulator and of any adapter.
+
+`run(backend, bus, config)` serves one `RobotBackend` on the palro keys:
+
+- publishes `JointState` on `palro/<robot>/joints/state` (100 Hz) and
+  `RobotStatus` on `palro/<robot>/status` (10 Hz);
+- answers `palro/<robot>/description` and `palro/<robot>/mode/get` and `mode/set`, and
+  `palro/<robot>/render` when the backend can render;
+- in `follow`, tracks the newest `JointTarget` from
+  `palro/<robot>/joints/target` through the SafetyFilter (limits and
+  velocity), and holds the pose when targets stop for `watchdog_s` seconds;
+- in `teach`, makes the joints compliant and keeps streaming states.
+
+Everything that touches the backend holds one lock. A target is applied on
+zenoh's thread the moment it arrives (the target-to-motor latency is then
+the bus's, not a control period); every other request is handed over to the
+control loop.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import sys
+import threading
+import time
+from collections import deque
+from concurrent.futures import Future
+from dataclasses import dataclass
+
+import numpy as np
+
+from palro.v1 import common_pb2, robot_pb2
+from palro_svc import bus
+from palro_svc.robot.backend import RobotBackend
+from palro_svc.errors import BadRequest, Busy
+from palro_svc.bus.keys import RobotKeys
+from palro_svc.robot.safety import SafetyFilter, TargetRejected, validate_target
+
+log = logging.getLogger("palro.robot")
+
+MODE_NAMES = {
+    robot_pb2.MODE_HOLD: "hold",
+    robot_pb2.MODE_FOLLOW: "follow",
+    robot_pb2.MODE_TEACH: "teach",
+}
+MODE_BY_NAME = {v: k for k, v in MODE_NAMES.items()}
+
+# Latency statistics count only ages in [0, MAX_LATENCY_S): one target with a
+# bogus stamp (a sender's clock years off) must not poison p99.
+MAX_LATENCY_S = 10.0
+# Rule 5 orders one sender's targets by stamp only when the stamp is this
+# close to the robot's clock; a sender with a wrong clock is ordered by seq.
+ORDER_WINDOW_S = 60.0
+# Senders whose order the node remembers (oldest forgotten first).
+MAX_SOURCES = 256
+# Renders: at most this many pixels a side; one at a time, and the next may
+# start only after a pause as long as the last render took (capped).
+MAX_RENDER = (1920, 1080)
+RENDER_PAUSE_MAX_S = 0.5
+
+
+@dataclass
+class NodeConfig:
+    state_rate_hz: float = 100.0
+    status_rate_hz: float = 10.0
+    # Follow mode holds the pose when no target came for this long (robot time).
+    watchdog_s: float = 0.25
+    # Robot seconds per wall second; 0 runs a simulated robot unpaced.
+    speed: float = 1.0
+    # Control period for backends without a physics step (hardware), Hz.
+    control_hz: float = 200.0
+    service: str = "sim"
+    initial_mode: str = "hold"
+    # Stop after this much robot time (0: run until stopped); for benchmarks.
+    duration_s: float = 0.0
+
+
+class RobotNode:
+    def __init__(self, backend: RobotBackend, keys: RobotKeys, config: NodeConfig):
+        if config.speed < 0:
+            raise ValueError("speed must be >= 0")
+        if config.speed == 0 and not backend.simulated:
+            raise ValueError("only a simulated robot can run unpaced")
+        self.backend = backend
+        self.keys = keys
+        self.config = config
+        model = backend.model
+        self.n = model.n
+        self.filter = SafetyFilter(model.lower, model.upper, model.max_velocity)
+        self.dt = backend.physics_dt or 1.0 / config.control_hz
+        self.mode = MODE_BY_NAME[config.initial_mode]
+        self.refusals = bus.Refusals(log)
+        self._work: queue.SimpleQueue = queue.SimpleQueue()
+        # Everything that touches the backend or the filter holds this lock:
+        # the control loop, and zenoh's thread applying a target on arrival.
+        self._lock = threading.Lock()
+        self._running = False
+        self.t = 0.0  # robot time, s
+        self.accepted = 0
+        self.clamped = 0
+        self.last_target_t = -1e9
+        self.last_source = ""
+        self.holding = False
+        self._latency_us: deque[float] = deque(maxlen=2000)
+        # Rule 5: source -> (stamp_ns, seq) of its newest applied target.
+        self._order: dict[str, tuple[int, int]] = {}
+        self._render_lock = threading.Lock()
+        self._render_free_at = 0.0
+        self._wall0 = 0.0
+        self._state_seq = 0
+        self._last_measured = None
+        self._rtf = 0.0
+        # Velocity budget of the current step already spent on targets that
+        # were applied the moment they arrived.
+        self._spent = 0.0
+
+    # -- work handed over from zenoh threads --------------------------------
+    def _on_loop(self, fn, timeout: float = 5.0):
+        """Run `fn` on the control loop and wait for its result."""
+        fut: Future = Future()
+        self._work.put((fn, fut))
+        try:
+            return fut.result(timeout=timeout)
+        except TimeoutError:
+            raise Busy("the robot's control loop did not answer in time") from None
+
+    def _run_work(self) -> None:
+        while True:
+            try:
+                fn, fut = self._work.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                fut.set_result(fn())
+            except BaseException as exc:  # delivered to the waiting query
+                fut.set_exception(exc)
+
+    # -- queryables --------------------------------------------------------
+    def _handle_description(self, _req) -> robot_pb2.RobotDescription:
+        desc = self.backend.model.to_description()
+        desc.robot_id = self.keys.robot
+        desc.state_rate_hz = self.config.state_rate_hz
+        return desc
+
+    def _handle_mode_get(self, _req) -> robot_pb2.ModeReply:
+        return robot_pb2.ModeReply(mode=self.mode, previous=self.mode)
+
+    def _handle_mode_set(self, req: robot_pb2.ModeRequest) -> robot_pb2.ModeReply:
+        if req.mode == robot_pb2.MODE_UNSPECIFIED:
+            raise BadRequest("mode/set needs a mode (hold, follow or teach); read the mode on mode/get")
+        if req.mode not in MODE_NAMES:
+            raise BadRequest(f"unknown mode value {req.mode}")
+        return self._on_loop(lambda: self._set_mode(req.mode))
+
+    def _handle_render(self, req: robot_pb2.RenderRequest) -> robot_pb2.RenderReply:
+        """On the render queryable's own thread, never the control loop's: a
+        render takes up to a second of CPU, and control must not wait."""
+        w = req.width or 640
+        h = req.height or 480
+        if not (16 <= w <= MAX_RENDER[0] and 16 <= h <= MAX_RENDER[1]):
+            raise BadRequest(f"render size {w}x{h}: at least 16x16 and at most {MAX_RENDER[0]}x{MAX_RENDER[1]}")
+        yaw = req.yaw if req.HasField("yaw") else 30.0
+        pitch = req.pitch if req.HasField("pitch") else -15.0
+        dist = req.distance or 1.0
+        if not self.backend.supports("render_png"):
+            self.backend.render_png(w, h, yaw, pitch, dist)  # raises Unsupported: "this robot has no renderer"
+        if not self._render_lock.acquire(blocking=False):
+            raise Busy("a render is in progress: one runs at a time")
+        try:
+            now = time.monotonic()
+            if now < self._render_free_at:
+                raise Busy(f"renders are rate-limited: try again in {self._render_free_at - now:.1f} s")
+            png = self.backend.render_png(w, h, yaw, pitch, dist)
+            done = time.monotonic()
+            # A pause as long as the render took (at most RENDER_PAUSE_MAX_S):
+            # back-to-back requests keep the renderer busy half the time at most.
+            self._render_free_at = done + min(done - now, RENDER_PAUSE_MAX_S)
+        finally:
+            self._render_lock.release()
+        return robot_pb2.RenderReply(png=png, width=w, height=h)
+
+    def _on_guide(self, msg: robot_pb2.JointTarget) -> None:
+        try:
+            pose = validate_target(msg.position, self.n)
+        except TargetRejected as exc:
+            self.refusals.refuse(exc.reason, str(exc))
+            return
+        pose, _ = self.filter.clamp(pose)
+        self._work.put((lambda: self.backend.set_guide(pose), Future()))
+
+    # -- modes -------------------------------------------------------------
+    def _set_mode(self, mode: int) -> robot_pb2.ModeReply:
+        previous = self.mode
+        if mode == previous:
+            return robot_pb2.ModeReply(mode=mode, previous=previous)
+        if previous == robot_pb2.MODE_TEACH:
+            # Leave teach where the demonstrator left the limbs: no jump.
+            self.filter.reset(self.backend.read().position)
+            self.backend.set_compliant(False)
+        if mode == robot_pb2.MODE_TEACH:
+            self.backend.set_compliant(True)
+        self.filter.hold()
+        self.holding = mode == robot_pb2.MODE_FOLLOW
+        if mode == robot_pb2.MODE_FOLLOW:
+            self._latency_us.clear()  # the statistics describe this follow session's targets
+        self.mode = mode
+        log.info("mode %s -> %s", MODE_NAMES.get(previous), MODE_NAMES[mode])
+        return robot_pb2.ModeReply(mode=mode, previous=previous)
+
+    # -- control -----------------------------------------------------------
+    def _accept_target(self, msg: robot_pb2.JointTarget) -> bool:
+        try:
+            goal = validate_target(msg.position, self.n)
+        except TargetRejected as exc:
+            self.refusals.refuse(exc.reason, f"{exc} (source {msg.source or '?'})")
+            return False
+        now_ns = time.time_ns()
+        if self._stale(msg, now_ns):
+            return False
+        if self.filter.set_goal(goal):
+            self.clamped += 1
+        self.accepted += 1
+        self.last_target_t = self.t
+        self.last_source = msg.source
+        self.holding = False
+        if msg.stamp_ns:
+            age_s = (now_ns - msg.stamp_ns) / 1e9
+            if 0.0 <= age_s < MAX_LATENCY_S:
+                self._latency_us.append(age_s * 1e6)
+        return True
+
+    def _stale(self, msg: robot_pb2.JointTarget, now_ns: int) -> bool:
+        """Rule 5, the newest target wins: a target of one sender (`source`)
+        that arrives after a newer one of the same sender is dropped and
+        counted. Newer = a later stamp, or the same stamp and a greater seq;
+        a stamp far off the robot's clock is ignored (ordered by seq alone),
+        a seq of 1 again with no usable stamp is a sender's restart."""
+        stamp = msg.stamp_ns if abs(now_ns - msg.stamp_ns) < ORDER_WINDOW_S * 1e9 else 0
+        seq = msg.seq
+        if not stamp and not seq:
+            return False  # an unordered sender: arrival order
+        last = self._order.get(msg.source)
+        if last is not None:
+            last_stamp, last_seq = last
+            if stamp and last_stamp:
+                stale = stamp < last_stamp or (stamp == last_stamp and seq <= last_seq)
+            else:
+                stale = 1 < seq <= last_seq
+            if stale:
+                older = "an older stamp_ns" if stamp and last_stamp and stamp < last_stamp else f"seq {seq}"
+                self.refusals.refuse("stale", f"target from {msg.source or '?'} is older than one already "
+                                              f"applied ({older} after seq {last_seq})")
+                return True
+        self._order.pop(msg.source, None)
+        self._order[msg.source] = (stamp, seq)
+        if len(self._order) > MAX_SOURCES:
+            self._order.pop(next(iter(self._order)))
+        return False
+
+    def _control(self, budget: float) -> None:
+        """Move the command by at most `budget` seconds of velocity limit."""
+        if self.mode == robot_pb2.MODE_TEACH:
+            return
+        if self.mode == robot_pb2.MODE_FOLLOW and not self.holding:
+            if self.t - self.last_target_t > self.config.watchdog_s:
+                self.filter.hold()
+                self.holding = True
+                log.info("no target for %.2fs: holding the pose", self.config.watchdog_s)
+        self.backend.command(self.filter.step(budget))
+
+    def _wall_of(self, robot_t: float) -> float:
+        return self._wall0 + robot_t / self.config.speed
+
+    def _on_target(self, msg: robot_pb2.JointTarget) -> None:
+        """zenoh's thread: apply a target the moment it arrives, so the
+        target-to-motor latency is not a control period."""
+        with self._lock:
+            if not self._running:
+                return
+            if self.mode != robot_pb2.MODE_FOLLOW:
+                # Targets act only in follow; a malformed one is counted in
+                # every mode, so a sender learns of its bug whatever the mode.
+                try:
+                    validate_target(msg.position, self.n)
+                except TargetRejected as exc:
+                    self.refusals.refuse(exc.reason, f"{exc} (source {msg.source or '?'})")
+                return
+            if not self._accept_target(msg):
+                return
+            if self.config.speed == 0:
+                self._control(0.0)
+                return
+            # Spend the part of this step that has already passed, so the
+            # velocity limit holds however targets and steps interleave.
+            now_t = (time.monotonic() - self._wall0) * self.config.speed
+            used = min(max(now_t - (self.t + self._spent), 0.0), self.dt - self._spent)
+            self._control(used)
+            self._spent += used
+
+    def _wait_until(self, robot_t: float, stop: threading.Event) -> None:
+        """Sleep until the wall time of `robot_t` (sub-millisecond)."""
+        if self.config.speed == 0:
+            return
+        deadline = self._wall_of(robot_t)
+        while not stop.is_set():
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return
+            # Sleep coarse, then in short naps for the last 2 ms.
+            time.sleep(left - 0.0005 if left > 0.002 else min(left, 0.0002))
+
+    def _publish_state(self, pub_state) -> None:
+        m = self.backend.read()
+        self._last_measured = m
+        self._state_seq += 1
+        pub_state.put(
+            robot_pb2.JointState(
+                stamp_ns=time.time_ns(),
+                seq=self._state_seq,
+                position=m.position.tolist(),
+                velocity=m.velocity.tolist(),
+                effort=m.effort.tolist(),
+            )
+        )
+        if self.mode == robot_pb2.MODE_TEACH:
+            self.filter.reset(m.position)
+
+    def status(self) -> robot_pb2.RobotStatus:
+        m = self._last_measured
+        tilt = float(m.torso_tilt) if m is not None else float("nan")
+        upright = bool(np.isfinite(tilt) and tilt < self.backend.upright_threshold) if m else False
+        lat = sorted(self._latency_us)
+        return robot_pb2.RobotStatus(
+            stamp_ns=time.time_ns(),
+            mode=self.mode,
+            torso_tilt=tilt,
+            upright=upright,
+            targets_accepted=self.accepted,
+            targets_rejected=self.refusals.total,
+            targets_clamped=self.clamped,
+            watchdog_holding=self.holding and self.mode == robot_pb2.MODE_FOLLOW,
+            last_rejection=self.refusals.last,
+            sim_time=self.t,
+            realtime_factor=self._rtf,
+            last_target_source=self.last_source,
+            target_latency_p50_us=lat[len(lat) // 2] if lat else 0.0,
+            target_latency_p99_us=lat[min(len(lat) - 1, int(len(lat) * 0.99))] if lat else 0.0,
+        )
+
+    # -- main loop ---------------------------------------------------------
+    def run(self, session, stop: threading.Event) -> None:
+        # A target handed over by zenoh's thread must not wait out Python's
+        # default 5 ms GIL switch interval behind this loop.
+        sys.setswitchinterval(0.0005)
+        k = self.keys
+        pub_state = bus.publisher(session, k.state, robot_pb2.JointState, bus.STATE)
+        pub_status = bus.publisher(session, k.status, robot_pb2.RobotStatus, bus.STATUS)
+        handles = [
+            bus.subscribe(session, k.target, robot_pb2.JointTarget, self._on_target, self.refusals),
+            bus.serve(session, k.description, common_pb2.Empty, self._handle_description),
+            bus.serve(session, k.mode_get, common_pb2.Empty, self._handle_mode_get),
+            bus.serve(session, k.mode_set, robot_pb2.ModeRequest, self._handle_mode_set, self.refusals),
+            bus.serve(session, k.render, robot_pb2.RenderRequest, self._handle_render, self.refusals, worker=True),
+        ]
+        if self.backend.supports("set_guide"):
+            handles.append(bus.subscribe(session, k.teach_guide, robot_pb2.JointTarget, self._on_guide, self.refusals))
+        token = bus.declare_alive(session, k.alive(self.config.service))
+
+        with self._lock:
+            start = self.backend.read()
+            self.filter.reset(start.position)
+            if self.mode == robot_pb2.MODE_TEACH:
+                self.backend.set_compliant(True)
+            self._wall0 = time.monotonic()
+            self._running = True
+        state_period = 1.0 / self.config.state_rate_hz
+        status_every = max(1, round(self.config.state_rate_hz / self.config.status_rate_hz))
+        next_pub = 0.0
+        n_pub = 0
+        rtf_wall, rtf_t = self._wall0, 0.0
+        log.info(
+            "robot %s up: %d joints, state %.0f Hz, step %.2f ms, speed %s",
+            k.robot, self.n, self.config.state_rate_hz, self.dt * 1e3, self.config.speed or "unpaced",
+        )
+        try:
+            while not stop.is_set():
+                if self.config.duration_s and self.t >= self.config.duration_s:
+                    break
+                with self._lock:
+                    self._run_work()
+                next_step = self.t + self.dt
+                if next_pub <= next_step - 1e-12:
+                    # A state falls due before the next step: publish on time.
+                    self._wait_until(next_pub, stop)
+                    with self._lock:
+                        self._publish_state(pub_state)
+                        n_pub += 1
+                        next_pub = n_pub * state_period
+                        if n_pub % status_every == 0:
+                            now = time.monotonic()
+                            if now > rtf_wall:
+                                self._rtf = (self.t - rtf_t) / (now - rtf_wall)
+                            rtf_wall, rtf_t = now, self.t
+                            pub_status.put(self.status())
+                    continue
+                self._wait_until(next_step, stop)
+                with self._lock:
+                    self._control(max(self.dt - self._spent, 0.0))
+                    self._spent = 0.0
+                    self.backend.advance(self.dt)
+                    self.t = next_step
+        finally:
+            with self._lock:
+                self._running = False
+            token.undeclare()
+            for h in handles:
+                h.undeclare()
+            log.info(
+                "robot %s stopping: %.1f s robot time, %d targets accepted, %d refused",
+                k.robot, self.t, self.accepted, self.refusals.total,
+            )
+
+
+def run(backend: RobotBackend, bus_config: bus.BusConfig, config: NodeConfig, stop: threading.Event) -> None:
+    """Serve `backend` on the bus until `stop` is set (or `duration_s` passes)."""
+    node = RobotNode(backend, RobotKeys(bus_config.robot), config)
+    with bus.open_session(bus_config) as session:
+        node.run(session, stop)

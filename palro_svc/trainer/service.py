@@ -1,0 +1,444 @@
+"""`palro trainer`: RNNPB training jobs on the bus, and the model store.
+
+Read top to bottom:
+
+1. `palro/trainer/train` validates a `TrainRequest`, fetches its takes from
+   the recorder (`palro/<robot>/takes/get`) and the joint limits from the
+   robot (`palro/<robot>/description`) — never from files — resamples them to
+   the network's 0.1 s step, scales them by the limits, and writes the job
+   (request + prepared sequences) to disk before it answers: from then on a
+   crash loses nothing but progress.
+2. One job runs at a time on the trainer's own thread; progress
+   (`JobStatus`) is published on `palro/trainer/progress`; every
+   `checkpoint_s` seconds the exact training state is written atomically. A
+   restarted trainer resumes unfinished jobs from their last checkpoint.
+3. A finished job becomes a versioned model (`ModelStore`), served on
+   `palro/models/{list,get,info}` by id or `latest`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import logging
+import queue
+import re
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from palro.v1 import common_pb2, recorder_pb2, robot_pb2, trainer_pb2
+from palro_svc import bus
+from palro_svc.bus.keys import DEFAULT_ROBOT
+from palro_svc.recorder.client import TakesClient
+from palro_svc.errors import BadRequest, BusError, NotFound, PalroError
+from palro_svc.bus.keys import (
+    MODELS_GET, MODELS_INFO, MODELS_LIST, TRAINER_CANCEL, TRAINER_JOB, TRAINER_JOBS,
+    TRAINER_PROGRESS, TRAINER_TRAIN, RobotKeys, alive_global,
+)
+from palro_svc.trainer.model_store import ModelStore
+from palro_svc.rnnpb.data import EXP2_JOINTS
+from palro_svc.robot.model import RobotModel
+from palro_svc.store_io import atomic_write_bytes
+
+log = logging.getLogger("palro.trainer")
+
+# Joints each preset models (Experiment II: the neck and both arms, Table 3).
+PRESET_JOINTS = {
+    "exp1": None,  # all of the robot's joints
+    "exp2": list(EXP2_JOINTS),
+}
+OPTIMIZERS = ("paper", "adam")
+MAX_ITERATIONS = 1_000_000
+_JOB_ID = re.compile(r"^j\d{4,}$")
+
+
+@dataclass
+class TrainerConfig:
+    data_dir: Path
+    robot: str = DEFAULT_ROBOT           # default robot whose recorder holds the takes
+    checkpoint_s: float = 2.0   # at most this much progress is lost on a crash
+    progress_hz: float = 5.0
+
+
+# ---------------------------------------------------------------------------
+# Preparing data (bus → arrays)
+# ---------------------------------------------------------------------------
+
+
+def fetch_robot(session, robot: str) -> RobotModel:
+    try:
+        desc = bus.call(session, RobotKeys(robot).description, common_pb2.Empty(), robot_pb2.RobotDescription, 10.0)
+    except BusError:
+        raise BusError(f"robot {robot!r} does not answer: the trainer scales joints by the robot's limits") from None
+    return RobotModel.from_description(desc)
+
+
+def take_fingerprint(takes: list[recorder_pb2.Take]) -> str:
+    h = hashlib.sha256()
+    for d in takes:
+        h.update(d.meta.name.encode())
+        h.update(np.asarray(d.stamp_ns, dtype=np.uint64).tobytes())
+        h.update(np.asarray(d.position, dtype=np.float64).tobytes())
+    return h.hexdigest()
+
+
+def prepare(takes: list[recorder_pb2.Take], robot: RobotModel, joints: list[str], step_s: float):
+    """Takes (raw, ~100 Hz) → scaled sequences at the network step, one per take."""
+    from palro_svc.rnnpb.data import JointScaling, resample
+
+    idx = robot.indices(joints)
+    scaling = JointScaling(joints, robot.lower[idx], robot.upper[idx])
+    sequences, starts = [], []
+    for d in takes:
+        names = list(d.meta.joint_names) or list(robot.names)
+        n = len(names)
+        if n == 0 or len(d.position) % n:
+            raise BadRequest(f"take {d.meta.name!r} is malformed ({len(d.position)} values for {n} joints)")
+        pos = np.asarray(d.position, dtype=np.float64).reshape(-1, n)
+        cols = [names.index(j) if j in names else -1 for j in joints]
+        if -1 in cols:
+            missing = [j for j, c in zip(joints, cols) if c < 0]
+            raise BadRequest(f"take {d.meta.name!r} lacks joints {', '.join(missing)}")
+        series = resample(np.asarray(d.stamp_ns, dtype=np.int64), pos[:, cols], step_s)
+        if len(series) < 5:
+            raise BadRequest(f"take {d.meta.name!r} is {len(series)} steps long at {step_s}s: too short to learn")
+        starts.append(series[0])
+        sequences.append(scaling.to_net(series))
+    return sequences, starts, scaling
+
+
+# ---------------------------------------------------------------------------
+# Jobs on disk
+# ---------------------------------------------------------------------------
+
+
+class JobDir:
+    """<data>/trainer/jobs/<job_id>/: request.pb, data.pt, status.pb, checkpoint.pt."""
+
+    def __init__(self, root: Path, job_id: str):
+        self.path = root / job_id
+        self.job_id = job_id
+
+    def write_request(self, req: trainer_pb2.TrainRequest, data: dict) -> None:
+        self.path.mkdir(parents=True, exist_ok=True)
+        buf = io.BytesIO()
+        torch.save(data, buf)
+        atomic_write_bytes(self.path / "data.pt", buf.getvalue())
+        atomic_write_bytes(self.path / "request.pb", req.SerializeToString())
+
+    def request(self) -> trainer_pb2.TrainRequest:
+        return _parse(trainer_pb2.TrainRequest, (self.path / "request.pb").read_bytes())
+
+    def data(self) -> dict:
+        return torch.load(io.BytesIO((self.path / "data.pt").read_bytes()), weights_only=True)
+
+    def write_status(self, st: trainer_pb2.JobStatus) -> None:
+        atomic_write_bytes(self.path / "status.pb", st.SerializeToString())
+
+    def status(self) -> trainer_pb2.JobStatus | None:
+        p = self.path / "status.pb"
+        return _parse(trainer_pb2.JobStatus, p.read_bytes()) if p.exists() else None
+
+    def write_checkpoint(self, state: dict) -> None:
+        buf = io.BytesIO()
+        torch.save(state, buf)
+        atomic_write_bytes(self.path / "checkpoint.pt", buf.getvalue())
+
+    def checkpoint(self) -> dict | None:
+        p = self.path / "checkpoint.pt"
+        if not p.exists():
+            return None
+        return torch.load(io.BytesIO(p.read_bytes()), weights_only=True)
+
+
+def _parse(msg_type, raw: bytes):
+    msg = msg_type()
+    msg.ParseFromString(raw)
+    return msg
+
+
+# ---------------------------------------------------------------------------
+# The service
+# ---------------------------------------------------------------------------
+
+
+class TrainerService:
+    def __init__(self, session, config: TrainerConfig):
+        self.session = session
+        self.config = config
+        root = Path(config.data_dir)
+        self.jobs_root = root / "trainer" / "jobs"
+        self.jobs_root.mkdir(parents=True, exist_ok=True)
+        self.models = ModelStore(root / "models")
+        self.refusals = bus.Refusals(log)
+        self._lock = threading.Lock()
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._status: dict[str, trainer_pb2.JobStatus] = {}
+        self._cancel: set[str] = set()
+        self._progress = bus.publisher(session, TRAINER_PROGRESS, trainer_pb2.JobStatus, bus.STATUS)
+        self._recover()
+
+    # -- job bookkeeping ---------------------------------------------------
+    def _job_ids(self) -> list[str]:
+        ids = [p.name for p in self.jobs_root.iterdir() if _JOB_ID.match(p.name) and (p / "request.pb").exists()]
+        return sorted(ids, key=lambda i: int(i[1:]))
+
+    def _recover(self) -> None:
+        """Requeue jobs a crash interrupted; they resume from their checkpoint."""
+        for job_id in self._job_ids():
+            jd = JobDir(self.jobs_root, job_id)
+            st = jd.status() or trainer_pb2.JobStatus(job_id=job_id, state="queued")
+            self._status[job_id] = st
+            if st.state in ("queued", "running"):
+                st.state = "queued"
+                log.info("resuming job %s (at iteration %d)", job_id, st.iteration)
+                self._queue.put(job_id)
+
+    def _set(self, st: trainer_pb2.JobStatus, persist: bool = True) -> None:
+        with self._lock:
+            self._status[st.job_id] = st
+        if persist:
+            JobDir(self.jobs_root, st.job_id).write_status(st)
+        self._progress.put(st)
+
+    # -- queries -----------------------------------------------------------
+    def handle_train(self, req: trainer_pb2.TrainRequest) -> trainer_pb2.JobStatus:
+        from palro_svc.rnnpb.config import config_from_preset
+
+        preset = req.preset or "exp1"
+        if preset not in PRESET_JOINTS:
+            raise BadRequest(f"unknown preset {preset!r}: use exp1 or exp2")
+        optimizer = req.optimizer or "adam"
+        if optimizer not in OPTIMIZERS:
+            raise BadRequest(f"unknown optimizer {optimizer!r}: use {' or '.join(OPTIMIZERS)}")
+        if not req.takes:
+            raise BadRequest("name at least one take to train on")
+        if len(set(req.takes)) != len(req.takes):
+            raise BadRequest("a take is named twice")
+        if req.primitive_names and len(req.primitive_names) != len(req.takes):
+            raise BadRequest("give one primitive name per take, or none")
+        iterations = req.iterations or config_from_preset(preset).max_iters
+        if not 1 <= iterations <= MAX_ITERATIONS:
+            raise BadRequest(f"iterations must be within 1..{MAX_ITERATIONS}")
+        device = req.device or "cpu"
+        if device.startswith("cuda") and not torch.cuda.is_available():
+            raise BadRequest("no CUDA device on the trainer's machine: use --device cpu")
+        if not (device == "cpu" or device.startswith("cuda")):
+            raise BadRequest(f"unknown device {device!r}: use cpu or cuda[:N]")
+        try:
+            overrides = json.loads(req.overrides_json) if req.overrides_json else {}
+        except json.JSONDecodeError as exc:
+            raise BadRequest(f"overrides are not JSON: {exc}") from None
+        if not isinstance(overrides, dict):
+            raise BadRequest("overrides must be a JSON object")
+        robot_id = req.robot or self.config.robot
+        robot = fetch_robot(self.session, robot_id)
+        joints = list(req.joints) or PRESET_JOINTS[preset] or list(robot.names)
+        robot.indices(joints)  # unknown joint names are refused here
+        cfg = config_from_preset(
+            preset, optimizer=optimizer, max_iters=iterations, seed=int(req.seed),
+            n_in=len(joints), **overrides,
+        )
+        takes = []
+        for name in req.takes:
+            try:
+                takes.append(TakesClient(self.session, robot_id, timeout=15.0).get_message(name))
+            except NotFound as exc:
+                raise NotFound(f"take {name!r}: {exc}") from None
+        sequences, starts, scaling = prepare(takes, robot, joints, step_s=0.1)
+        names = list(req.primitive_names) or list(req.takes)
+        # The job on disk carries everything it needs: no refetch on resume.
+        stored = trainer_pb2.TrainRequest()
+        stored.CopyFrom(req)
+        stored.preset, stored.optimizer, stored.iterations = preset, optimizer, iterations
+        stored.robot, stored.device = robot_id, device
+        stored.joints[:] = joints
+        stored.primitive_names[:] = names
+        data = {
+            "config": __import__("dataclasses").asdict(cfg),
+            "sequences": [torch.tensor(x) for x in sequences],
+            "starts": [torch.tensor(x) for x in starts],
+            "scaling": scaling.to_dict(),
+            "fingerprint": take_fingerprint(takes),
+        }
+        with self._lock:
+            ids = self._job_ids()
+            job_id = f"j{(int(ids[-1][1:]) + 1) if ids else 1:04d}"
+            JobDir(self.jobs_root, job_id).write_request(stored, data)
+        st = trainer_pb2.JobStatus(job_id=job_id, state="queued", iterations=iterations,
+                                   takes=list(req.takes), preset=preset, optimizer=optimizer)
+        self._set(st)
+        self._queue.put(job_id)
+        log.info("job %s queued: %s on %s, %d iterations", job_id, preset, ", ".join(req.takes), iterations)
+        return st
+
+    def _find(self, job_id: str) -> trainer_pb2.JobStatus:
+        with self._lock:
+            if not job_id:
+                if not self._status:
+                    raise NotFound("no training job yet")
+                job_id = max(self._status, key=lambda i: int(i[1:]))
+            if job_id not in self._status:
+                raise NotFound(f"no job {job_id!r}")
+            return self._status[job_id]
+
+    def handle_cancel(self, ref: trainer_pb2.JobRef) -> trainer_pb2.JobStatus:
+        st = self._find(ref.job_id)
+        if st.state in ("queued", "running"):
+            with self._lock:
+                self._cancel.add(st.job_id)
+        return st
+
+    def handle_job(self, ref: trainer_pb2.JobRef) -> trainer_pb2.JobStatus:
+        return self._find(ref.job_id)
+
+    def handle_jobs(self, _req) -> trainer_pb2.JobList:
+        with self._lock:
+            return trainer_pb2.JobList(jobs=[self._status[k] for k in sorted(self._status, key=lambda i: int(i[1:]))])
+
+    def handle_models_list(self, _req) -> trainer_pb2.ModelList:
+        return self.models.list()
+
+    def handle_models_get(self, ref: trainer_pb2.ModelRef) -> trainer_pb2.ModelBlob:
+        return self.models.get(ref.model_id)
+
+    def handle_models_info(self, ref: trainer_pb2.ModelRef) -> trainer_pb2.ModelInfo:
+        return self.models.info(ref.model_id)
+
+    # -- the training thread -----------------------------------------------
+    def run_jobs(self, stop: threading.Event) -> None:
+        while not stop.is_set():
+            try:
+                job_id = self._queue.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            try:
+                self._train(job_id, stop)
+            except PalroError as exc:
+                self._fail(job_id, str(exc))
+            except Exception as exc:  # a bug must fail the job, not the service
+                log.exception("job %s failed", job_id)
+                self._fail(job_id, f"internal error: {exc}")
+
+    def _fail(self, job_id: str, message: str) -> None:
+        st = trainer_pb2.JobStatus()
+        st.CopyFrom(self._find(job_id))
+        st.state, st.error = "failed", message
+        self._set(st)
+
+    def _train(self, job_id: str, stop: threading.Event) -> None:
+        from palro_svc.rnnpb.config import stored_config
+        from palro_svc.rnnpb.data import JointScaling
+        from palro_svc.rnnpb.train import Trainer
+
+        jd = JobDir(self.jobs_root, job_id)
+        req, data = jd.request(), jd.data()
+        cfg = stored_config(data["config"])  # a job queued before the GRU cell existed trains as it was asked
+        sequences = [t.numpy() for t in data["sequences"]]
+        trainer = Trainer(cfg, sequences, names=list(req.primitive_names), device=req.device or "cpu")
+        st = trainer_pb2.JobStatus()
+        st.CopyFrom(self._find(job_id))
+        ckpt = jd.checkpoint()
+        if ckpt is not None:
+            trainer.load_state_dict(ckpt)
+            st.resumed_from = trainer.iteration
+            log.info("job %s resumes at iteration %d", job_id, trainer.iteration)
+        st.state = "running"
+        self._set(st)
+        t0 = time.monotonic()
+        start_iter = trainer.iteration
+        last_ckpt = last_pub = t0
+        rmse = float("nan")
+        while trainer.iteration < req.iterations:
+            if stop.is_set():
+                jd.write_checkpoint(trainer.state_dict())
+                st.state = "queued"  # resumed at the next start
+                self._set(st)
+                return
+            with self._lock:
+                cancelled = job_id in self._cancel
+            if cancelled:
+                st.state = "cancelled"
+                self._set(st)
+                log.info("job %s cancelled at iteration %d", job_id, trainer.iteration)
+                return
+            it, rmse = trainer.step()
+            now = time.monotonic()
+            if req.target_rmse and rmse <= req.target_rmse:
+                break
+            if now - last_pub >= 1.0 / self.config.progress_hz:
+                done = it - start_iter
+                st.iteration, st.rmse, st.elapsed_s = it, rmse, now - t0
+                st.eta_s = (now - t0) / max(done, 1) * (req.iterations - it)
+                self._set(st, persist=False)
+                last_pub = now
+            if now - last_ckpt >= self.config.checkpoint_s:
+                jd.write_checkpoint(trainer.state_dict())
+                st.iteration = it
+                self._set(st)
+                last_ckpt = now
+        scaling = JointScaling.from_dict(data["scaling"])
+        model_id = self._store_model(req, data, trainer, scaling, rmse)
+        st.iteration, st.rmse, st.eta_s = trainer.iteration, rmse, 0.0
+        st.elapsed_s = time.monotonic() - t0
+        st.state, st.model_id = "done", model_id
+        self._set(st)
+        log.info("job %s done: model %s, rmse %.4f", job_id, model_id, rmse)
+
+    def _store_model(self, req, data, trainer, scaling, rmse) -> str:
+        from palro_svc.rnnpb.generate import rollout_rmse
+
+        tm = trainer.export(scaling=scaling)
+        seqs = trainer.sequences()
+        cal = tm.calibration
+        if cal.get("cal_confusions", 0) > 0 or cal.get("min_pb_gap", 1.0) < 0.05:
+            log.warning("model for %s: two primitives have close PB vectors (gap %.3f, %d calibration variants "
+                        "named as another primitive): recognition may confuse them", ", ".join(tm.names),
+                        cal.get("min_pb_gap", float("nan")), int(cal.get("cal_confusions", 0)))
+        prims = []
+        for k, name in enumerate(tm.names):
+            prims.append(trainer_pb2.Primitive(
+                name=name, pb=tm.pb[k].tolist(), take=req.takes[k], steps=len(seqs[k]),
+                start=[float(v) for v in data["starts"][k]],
+                train_rmse=rollout_rmse(tm.model, tm.pb[k].numpy(), seqs[k], r=1.0),
+            ))
+        model_id = self.models.next_id(req.name or req.preset)
+        info = trainer_pb2.ModelInfo(
+            model_id=model_id, name=req.name or req.preset, created_ns=time.time_ns(),
+            preset=req.preset, optimizer=req.optimizer, joint_names=list(req.joints),
+            primitives=prims, iterations=trainer.iteration, final_rmse=rmse,
+            take_fingerprint=data["fingerprint"], takes=list(req.takes), robot=req.robot, step_s=0.1,
+            curve_iteration=[float(i) for i, _ in trainer.curve], curve_rmse=[float(r) for _, r in trainer.curve],
+            seed=req.seed, config_json=json.dumps(data["config"], sort_keys=True),
+        )
+        return self.models.put(info, tm.to_bytes())
+
+
+def run(bus_config: bus.BusConfig, config: TrainerConfig, stop: threading.Event) -> None:
+    with bus.open_session(bus_config) as session:
+        svc = TrainerService(session, config)
+        r = svc.refusals
+        served = [
+            bus.serve(session, TRAINER_TRAIN, trainer_pb2.TrainRequest, svc.handle_train, r, worker=True),
+            bus.serve(session, TRAINER_CANCEL, trainer_pb2.JobRef, svc.handle_cancel, r),
+            bus.serve(session, TRAINER_JOB, trainer_pb2.JobRef, svc.handle_job, r),
+            bus.serve(session, TRAINER_JOBS, common_pb2.Empty, svc.handle_jobs, r),
+            bus.serve(session, MODELS_LIST, common_pb2.Empty, svc.handle_models_list, r),
+            bus.serve(session, MODELS_GET, trainer_pb2.ModelRef, svc.handle_models_get, r, worker=True),
+            bus.serve(session, MODELS_INFO, trainer_pb2.ModelRef, svc.handle_models_info, r),
+        ]
+        token = bus.declare_alive(session, alive_global("trainer"))
+        log.info("trainer up: data in %s", config.data_dir)
+        try:
+            svc.run_jobs(stop)
+        finally:
+            token.undeclare()
+            for s in served:
+                s.undeclare()
+            log.info("trainer stopping")

@@ -1,0 +1,1 @@
+"""The listener: the instructor's voice as rewards and instructions (issue 12)."""

@@ -1,0 +1,85 @@
+"""The emulator's side of its render worker (palro_sim.render_worker).
+
+PyBullet holds the GIL while it draws, so the emulator renders in a process
+of its own; this module starts that process and speaks its framing (see
+render_worker's docstring). No PyBullet here.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+import sys
+from typing import BinaryIO
+
+
+def read_frame(f: BinaryIO) -> bytes | None:
+    head = f.read(4)
+    if len(head) < 4:
+        return None
+    (n,) = struct.unpack(">I", head)
+    data = f.read(n)
+    if len(data) < n:
+        return None
+    return data
+
+
+def write_frame(f: BinaryIO, data: bytes) -> None:
+    f.write(struct.pack(">I", len(data)))
+    f.write(data)
+    f.flush()
+
+
+class RenderProcess:
+    """The emulator's side: starts the worker on first use and asks it for
+    PNGs. Not thread-safe; the caller allows one render at a time."""
+
+    def __init__(self, urdf: str, names, fixed_base: bool, timeout_s: float = 30.0):
+        self._setup = json.dumps({"urdf": urdf, "names": list(names), "fixed_base": bool(fixed_base)}).encode()
+        self._timeout = timeout_s
+        self._proc = None
+
+    def _start(self):
+        import subprocess
+
+        self._proc = subprocess.Popen(
+            [sys.executable, "-m", "palro_sim.render_worker"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+        )
+        write_frame(self._proc.stdin, self._setup)
+
+    def render(self, q, base, orn, width: int, height: int, yaw: float, pitch: float, distance: float) -> bytes:
+        import select
+
+        if self._proc is None or self._proc.poll() is not None:
+            self._start()
+        req = {"q": [float(v) for v in q], "base": [float(v) for v in base], "orn": [float(v) for v in orn],
+               "width": int(width), "height": int(height), "yaw": float(yaw), "pitch": float(pitch),
+               "distance": float(distance)}
+        try:
+            write_frame(self._proc.stdin, json.dumps(req).encode())
+            ready, _, _ = select.select([self._proc.stdout], [], [], self._timeout)
+            head = read_frame(self._proc.stdout) if ready else None
+            if head is None:
+                raise RuntimeError("the render worker did not answer")
+            status = json.loads(head)
+            if not status.get("ok"):
+                raise RuntimeError(status.get("error", "render failed"))
+            png = read_frame(self._proc.stdout)
+            if png is None:
+                raise RuntimeError("the render worker stopped mid-image")
+            return png
+        except (OSError, RuntimeError, ValueError):
+            self.close()  # a fresh worker next time
+            raise
+
+    def close(self) -> None:
+        proc, self._proc = self._proc, None
+        if proc is None:
+            return
+        try:
+            proc.stdin.close()
+            proc.wait(3)
+        except Exception:
+            proc.kill()
+            proc.wait()

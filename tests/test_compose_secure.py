@@ -1,0 +1,169 @@
+"""The compose stack's secure profile (docker/compose.secure.yml): each service
+joins with its own role's certificate, and — wherever a Docker engine is
+usable — the stack comes up with host networking on loopback behind a
+mutual-TLS router, the operator runs the demo through it, a viewer watches
+but cannot move the robot or change its mode, and a client without a
+certificate cannot join.
+
+The image and its base are those of tests/test_compose.py (the same
+`docker-compose build`, cached when that test ran first).
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+import time
+
+import pytest
+import yaml
+
+from palro_svc.bus import secure
+from tests.conftest import ROOT
+from tests.test_compose import COMPOSE, HOST, STACK, TAKES, Stack, base_image, docker_unusable
+
+SECURE = ROOT / "docker" / "compose.secure.yml"
+SECURE_HOST = ROOT / "docker" / "compose.secure-host.yml"
+FILES_BRIDGE = [COMPOSE, SECURE]
+FILES_HOST = [COMPOSE, HOST, SECURE, SECURE_HOST]
+# A service's command -> the role it runs as (the command is the role's name but for these).
+ROLE_OF_COMMAND = {"listen": "listener"}
+
+
+def _merged(files) -> dict:
+    r = subprocess.run(["docker-compose", *[a for f in files for a in ("-f", str(f))], "config"],
+                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    return yaml.safe_load(r.stdout)["services"]
+
+
+@pytest.mark.skipif(shutil.which("docker-compose") is None, reason="docker-compose is not installed here")
+@pytest.mark.parametrize("files", [FILES_BRIDGE, FILES_HOST], ids=["bridge", "host"])
+def test_every_service_joins_over_tls_with_its_own_roles_config(files):
+    svcs = _merged(files)
+    robot = svcs["sim"]["environment"]["PALRO_ROBOT"]
+    for name, svc in svcs.items():
+        if name == "secure-init":
+            continue
+        env = svc["environment"]
+        assert "secure:/secure:ro" in svc["volumes"], name
+        if name == "router":
+            assert svc["command"][:3] == ["router", "--zenoh-config", "/secure/router.json5"]
+            assert svc["command"][4].startswith("tls/")
+            # Its healthcheck watches as the viewer; the router itself dials nobody.
+            assert env["PALRO_CONNECT"] == "" and env["PALRO_ZENOH_CONFIG"] == "/secure/viewer.json5"
+            continue
+        assert env["PALRO_CONNECT"].startswith("tls/"), name
+        if name == "cli":
+            assert env["PALRO_ZENOH_CONFIG"] == "/secure/operator.json5"
+            continue
+        role = ROLE_OF_COMMAND.get(svc["command"][0], svc["command"][0])
+        bound = secure.ROLES[role].robot_bound
+        # Never the operator's certificate, and a robot's service only that robot's.
+        assert env["PALRO_ZENOH_CONFIG"] == f"/secure/{secure.role_id(role, robot if bound else None)}.json5", name
+    assert svcs["router"]["depends_on"]["secure-init"]["condition"] == "service_completed_successfully"
+    if files is FILES_HOST:
+        assert all(svcs[s]["environment"]["PALRO_CONNECT"].startswith("tls/127.0.0.1:") for s in STACK[1:])
+        assert svcs["router"]["command"][4].startswith("tls/127.0.0.1:")
+
+
+# -- the secure stack, for real -------------------------------------------------
+class SecureStack(Stack):
+    """test_compose's host-networking stack with the secure profile stacked on."""
+
+    def __init__(self, tmp, base):
+        super().__init__(tmp, base)
+        self.project = self.project.replace("palrotest", "palrosecure")
+        self.cmd = ["docker-compose", "-p", self.project, *[a for f in FILES_HOST for a in ("-f", str(f))]]
+
+    def cli(self, *args, role: str | None = None, timeout=120, check=True):
+        env = ["-e", f"PALRO_ZENOH_CONFIG={'' if role == '' else f'/secure/{role}.json5'}"] if role is not None else []
+        return self("run", "--rm", "-T", *env, "cli", *args, timeout=timeout, check=check)
+
+
+def one_line_error(r) -> str:
+    """palro's own stderr: exit 1 and one line. docker-compose run adds its
+    "Creating ..." progress and, on failure, the exit code as a last line."""
+    assert r.returncode == 1, (r.stdout, r.stderr)
+    lines = [ln for ln in r.stderr.replace("\r", "").splitlines()
+             if ln.strip() and not re.match(r"^(Creating|Starting) \S+ \.\.\.", ln) and ln.strip() != "1"]
+    assert len(lines) == 1, r.stderr
+    return lines[0]
+
+
+def mode_and_targets(stack) -> tuple[str, int]:
+    out = stack.cli("status", "--once", role="viewer").stdout
+    m = re.search(r"mode (\w+) .*targets (\d+) ok", out)
+    assert m, out
+    return m.group(1), int(m.group(2))
+
+
+@pytest.fixture(scope="module")
+def sstack(tmp_path_factory):
+    reason = docker_unusable()
+    if reason:
+        pytest.skip(reason)
+    s = SecureStack(tmp_path_factory.mktemp("compose-secure"), base_image())
+    t0 = time.monotonic()
+    s("build", timeout=1800)
+    s.build_s = time.monotonic() - t0
+    try:
+        s("up", "-d", timeout=300)
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline:
+            health = s.health()
+            health.pop("secure-init", None)
+            if sorted(health) == sorted(STACK) and set(health.values()) == {"healthy"}:
+                break
+            assert "exited" not in health.values(), (health, s.logs())
+            time.sleep(2)
+        else:
+            pytest.fail(f"the secure stack did not become healthy: {s.health()}\n{s.logs()}")
+        s.up_s = time.monotonic() - t0 - s.build_s
+        yield s
+    finally:
+        s("down", "-v", "--remove-orphans", "-t", "10", timeout=300, check=False)
+
+
+@pytest.mark.timeout(3600)
+def test_the_secure_stack_refuses_viewers_and_strangers_and_runs_the_operators_demo(sstack):
+    print(f"build {sstack.build_s:.0f} s, healthy after {sstack.up_s:.0f} s more")
+    # secure-init made the profile once; the router listens on TLS only.
+    assert "Clients connect to" in sstack("logs", "--no-color", "secure-init").stdout
+    r = sstack.cli("health", *STACK)
+    assert "alive: " + ", ".join(STACK) in r.stdout
+
+    # No certificate: refused at the door, and told so.
+    line = one_line_error(sstack.cli("status", "--once", role="", check=False))
+    assert "authentication failed" in line, line
+    # Plain TCP to the TLS port: the same.
+    line = one_line_error(sstack.cli("status", "--once", "--connect", f"tcp/127.0.0.1:{sstack.port}",
+                                     role="", check=False))
+    assert "authentication failed" in line, line
+
+    # The viewer watches ...
+    mode, accepted = mode_and_targets(sstack)
+    assert mode == "hold"
+    assert sstack.cli("robot", "mode", role="viewer").stdout.strip() == "hold"
+    # ... but cannot change the mode or move the robot: one line, exit 1, nothing changed.
+    line = one_line_error(sstack.cli("robot", "mode", "follow", role="viewer", check=False))
+    assert "mode/set" in line, line
+    line = one_line_error(sstack.cli("robot", "pose", "l_shoulder_pitch=-1.2", "--timeout", "5", role="viewer",
+                                     check=False))
+    assert "mode/set" in line, line
+    assert mode_and_targets(sstack) == ("hold", accepted)
+
+    # The operator (the cli container's default) runs the main job.
+    t0 = time.monotonic()
+    r = sstack.cli("demo", "--out", "/reports/demo", "--iterations", "100", "--seconds-per-take", "1", "--no-gif",
+                   timeout=1200, check=False)
+    assert r.returncode == 0, (r.stdout[-3000:], r.stderr[-3000:], sstack.logs())
+    print(f"secure demo through the stack: {time.monotonic() - t0:.0f} s")
+    summary = (sstack.reports / "demo" / "summary.md").read_text()
+    for name in TAKES:
+        assert name in summary
+    takes = sstack("exec", "-T", "recorder", "find", "/data", "-type", "f").stdout
+    assert all(name in takes for name in TAKES), takes
+    # The operator's targets did reach the robot (the viewer's refusal above was not a dead robot).
+    assert mode_and_targets(sstack)[1] > accepted
