@@ -228,7 +228,9 @@ class Trainer:
         if e > 0 and self.iteration >= c.gru_ramp_frac * c.max_iters and (
                 self.iteration % e == 0 or self.iteration == c.max_iters):
             score = self.closed_loop_score()
-            if self.best is None or score > self.best["score"]:
+            # the latest of the snapshots with the most primitive × r on target: the margin is only
+            # reported (preferring it picked a barely trained early snapshot when none was on target)
+            if self.best is None or score[0] >= self.best["score"][0]:
                 self.best = {"score": score, "iteration": self.iteration,
                              "model": {n: t.detach().clone() for n, t in self.model.state_dict().items()},
                              "u": self.u.detach().clone()}
@@ -240,7 +242,8 @@ class Trainer:
         of every take from its first frame, by the fidelity report's measures in scaled units (range 1):
         the margin is min over primitives and moving joints of var kept / 0.8, 1.25 / var kept
         and phase / 0.9 (>= 1 on target). Why: at r = 0 the training error can be low while a
-        fast oscillation has stopped, and which iteration keeps every primitive moving varies."""
+        fast oscillation has stopped, and which iteration keeps every primitive moving varies
+        (docs/rnnpb.md)."""
         from palro_svc.jobs.fidelity import PHASE_MIN, VAR_BAND, fidelity
 
         m = self.model

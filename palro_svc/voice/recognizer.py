@@ -49,9 +49,9 @@ from palro_svc.voice.audio import RATE, to_pcm16
 # in the order of FEATURES. A positive weight: more of it, more confidence.
 FEATURES = ("score", "ratio", "log_frames_per_phone", "phones_in_word", "loop_speech_outside",
             "log_phones", "voiced_outside")
-CONF_WEIGHTS = (1.9143, 0.2089, -5.2172, -1.885, -0.2176, -1.3851, -3.437)
-CONF_BIAS = 23.9621
-DEFAULT_THRESHOLD = 0.5795 # set by bench/bench_voice.py on the tuning split (≤ 2 % false accepts); see docs/voice.md
+CONF_WEIGHTS = (2.0055, 0.2117, -4.8973, -2.1188, -0.2011, -1.4652, -3.6482)
+CONF_BIAS = 23.9587
+DEFAULT_THRESHOLD = 0.6314  # set by bench/bench_voice.py on the tuning split (≤ 2 % false accepts); see docs/voice.md
 # A frame is voiced 6 dB above the segment's quietest tenth (its noise floor).
 VOICED_DB = 6.0
 # Alternative vowels of the single-word rewards: espeak's voices (and many
