@@ -171,8 +171,12 @@ def test_the_stack_comes_up_healthy_and_runs_the_demo(stack):
         assert name in summary
     assert (stack.reports / "demo" / "fig4a_learning_curve.png").stat().st_size > 0
     # Each store is its service's own volume: the takes are in the recorder's,
-    # the model in the trainer's, and the demo joined the stack (started nothing).
+    # the model in the trainer's, and the demo joined the stack: it started none
+    # of the stack's services, only the simulated instructor of its Q-learning
+    # stage (the person, not a service of the stack).
     takes = stack("exec", "-T", "recorder", "find", "/data", "-type", "f").stdout
     assert all(name in takes for name in TAKES), takes
     assert stack("exec", "-T", "trainer", "find", "/data", "-type", "f").stdout.strip()
-    assert not (stack.reports / "demo" / "logs" / "pids.txt").exists()
+    pids = stack.reports / "demo" / "logs" / "pids.txt"
+    started = {line.split()[0] for line in pids.read_text().splitlines() if line.strip()} if pids.exists() else set()
+    assert started <= {"instructor"}, started
