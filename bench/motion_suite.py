@@ -27,6 +27,8 @@ if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from palro_sim.humanoid import HOME, load_model  # noqa: E402
+# The same variants recognition calibrates on: one definition of a warp and a gain.
+from palro_svc.rnnpb.recognize import amplitude, time_warp  # noqa: E402,F401
 
 RATE_HZ = 100.0  # a recording's sample rate
 STEP_S = 0.1  # the network's step (rnnpb.data.STEP_S)
@@ -246,18 +248,6 @@ def check_limits(x: np.ndarray, use: float = RANGE_USE) -> list[str]:
 
 
 # -- variants (a take the user repeats: a little noisy, faster or slower, bigger or smaller) --
-def time_warp(x: np.ndarray, factor: float) -> np.ndarray:
-    """Play (T, N) at `factor` × speed (1.1 = 10 % faster and shorter), by linear interpolation."""
-    T = len(x)
-    src = np.arange(0, T - 1 + 1e-9, factor)
-    return np.stack([np.interp(src, np.arange(T), x[:, j]) for j in range(x.shape[1])], 1)
-
-
-def amplitude(x: np.ndarray, gain: float) -> np.ndarray:
-    """Scale the excursion around the start pose by `gain`."""
-    return x[0] + gain * (x - x[0])
-
-
 def variants(x: np.ndarray, seed: int = 0, noise_rad: float = 0.01) -> dict[str, np.ndarray]:
     """The suite's variants of a (T, 20) radian motion: noise, ±10 % time warp, ±10 % amplitude."""
     rng = np.random.default_rng(seed)
