@@ -113,6 +113,20 @@ class Stack:
             assert r.returncode == 0, (args, r.stdout[-3000:], r.stderr[-3000:])
         return r
 
+    def wait_healthy(self, services, one_shot=(), timeout: float = 300.0) -> None:
+        """Until every service is healthy; `one_shot` containers (they run and exit) are not counted."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            health = self.health()
+            for name in one_shot:
+                health.pop(name, None)
+            if sorted(health) == sorted(services) and set(health.values()) == {"healthy"}:
+                return
+            # Unhealthy may pass on a loaded host (the next check can succeed); exited does not.
+            assert "exited" not in health.values(), (health, self.logs())
+            time.sleep(2)
+        pytest.fail(f"the stack did not become healthy: {self.health()}\n{self.logs()}")
+
     def health(self) -> dict[str, str]:
         out = {}
         for cid in self("ps", "-q").stdout.split():
@@ -136,16 +150,7 @@ def stack(tmp_path_factory):
     s.build_s = time.monotonic() - t0
     try:
         s("up", "-d", timeout=300)
-        deadline = time.monotonic() + 300
-        while time.monotonic() < deadline:
-            health = s.health()
-            if sorted(health) == sorted(STACK) and set(health.values()) == {"healthy"}:
-                break
-            # Unhealthy may pass on a loaded host (the next check can succeed); exited does not.
-            assert "exited" not in health.values(), (health, s.logs())
-            time.sleep(2)
-        else:
-            pytest.fail(f"the stack did not become healthy: {s.health()}\n{s.logs()}")
+        s.wait_healthy(STACK)
         s.up_s = time.monotonic() - t0 - s.build_s
         yield s
     finally:

@@ -110,16 +110,7 @@ def sstack(tmp_path_factory):
     s.build_s = time.monotonic() - t0
     try:
         s("up", "-d", timeout=300)
-        deadline = time.monotonic() + 300
-        while time.monotonic() < deadline:
-            health = s.health()
-            health.pop("secure-init", None)
-            if sorted(health) == sorted(STACK) and set(health.values()) == {"healthy"}:
-                break
-            assert "exited" not in health.values(), (health, s.logs())
-            time.sleep(2)
-        else:
-            pytest.fail(f"the secure stack did not become healthy: {s.health()}\n{s.logs()}")
+        s.wait_healthy(STACK, one_shot=("secure-init",))
         s.up_s = time.monotonic() - t0 - s.build_s
         yield s
     finally:
