@@ -18,7 +18,7 @@ from palro.v1 import coordinator_pb2, generator_pb2, robot_pb2
 from palro_svc import bus
 from palro_svc.bus.keys import RobotKeys
 from palro_svc.coordinator.client import CoordinatorClient, make_reward
-from palro_svc.errors import BadRequest, Busy, Conflict, NotFound, RemoteError
+from palro_svc.errors import BadRequest, Busy, BusError, Conflict, NotFound, RemoteError
 from tests.conftest import Stack, wait_for
 from tests.learn_helpers import put_choreo_takes, start_learning_stack, train
 
@@ -40,6 +40,32 @@ def composed(tmp_path_factory):
         yield stack
     finally:
         stack.close()
+
+
+@pytest.fixture(autouse=True)
+def leaves_the_coordinator_idle(composed):
+    """Every test leaves the shared stack as it found it, even when it fails:
+    any run stopped, the coordinator idle, so one failure reads as one."""
+    yield
+    with bus.open_session(composed.bus_config()) as s:
+        c = CoordinatorClient(s, "r1")
+        if c.state().phase not in ("idle", "done"):
+            c.stop()
+        wait_for(lambda: c.state().phase in ("idle", "done"), 30, 0.1, "the coordinator idle after the test")
+
+
+def state_or_none(c: CoordinatorClient):
+    """The coordinator's state, or None while it is not (yet) on the bus."""
+    try:
+        return c.state()
+    except BusError:
+        return None
+
+
+def timed_stop(c: CoordinatorClient) -> float:
+    t0 = time.monotonic()
+    c.stop()
+    return time.monotonic() - t0
 
 
 class Judge:
@@ -232,8 +258,62 @@ def test_kill_9_loses_no_update_and_resumes_the_trials(composed):
             assert json.loads(path.read_text())["table"]["updates"] == len(judge.acks)
         finally:
             judge.close()
-            c.stop()
-        assert c.state().phase in ("idle", "done")
+            # Resumed after the restart, its judge gone: stop still answers at once.
+            took = timed_stop(c)
+        assert took < 3.0, f"stop took {took:.1f}s"
+        wait_for(lambda: c.state().phase in ("idle", "done"), 5, 0.1, "the run to end")
+
+
+@pytest.mark.timeout(300)
+def test_stop_answers_at_once_in_every_phase(composed):
+    """playing, waiting for a reward, paused, and resuming after a restart."""
+    with bus.open_session(composed.bus_config()) as s:
+        c = CoordinatorClient(s, "r1")
+        for phase in ("playing", "waiting"):
+            c.learn(coordinator_pb2.LearnRequest(task=f"stop-{phase}", length=3, model_id=composed.model,
+                                                 reward_timeout_s=120))
+            wait_for(lambda: c.state().phase == phase, 60, 0.02, f"a step {phase}")
+            took = timed_stop(c)
+            assert took < 3.0, f"stop while {phase} took {took:.1f}s"
+            # The run has ended, after at most the step in progress.
+            st = wait_for(lambda: (x := c.state()).phase in ("idle", "done") and x, 3, 0.05, "the run over")
+            assert st.trials_done == 0
+            time.sleep(1.0)
+            assert c.state().phase in ("idle", "done")
+        # Paused: nobody judged three steps in a row.
+        c.learn(coordinator_pb2.LearnRequest(task="stop-paused", length=3, model_id=composed.model,
+                                             reward_timeout_s=0.5))
+        st = wait_for(lambda: (x := c.state()).phase == "done" and x, 90, 0.1, "the run to pause")
+        assert "paused" in st.message
+        took = timed_stop(c)
+        assert took < 3.0, f"stop when paused took {took:.1f}s"
+
+        # Resuming after a restart, the generator not there yet.
+        c.learn(coordinator_pb2.LearnRequest(task="stop-resume", length=3, model_id=composed.model,
+                                             reward_timeout_s=120))
+        wait_for(lambda: c.state().phase == "waiting", 60, 0.05, "a step waiting")
+        composed.coordinator.signal(signal.SIGKILL)
+        composed.coordinator.proc.wait(10)
+        generator = [x for x in composed.services if x.args[0] == "generator"][0]
+        generator.stop()
+        wait_for(lambda: not any(k.endswith("r1/alive/generator") for k in bus.alive_keys(s)), 30, 0.2,
+                 "the generator gone")
+        try:
+            composed.coordinator = composed.start("coordinator", name="coordinator-resuming")
+            st = wait_for(lambda: (x := state_or_none(c)) is not None and x.phase == "resuming" and x, 30, 0.1,
+                          "resuming")
+            assert st.task == "stop-resume"
+            with pytest.raises(Busy, match="resuming"):
+                c.learn(coordinator_pb2.LearnRequest(task="other", length=2, model_id=composed.model))
+            took = timed_stop(c)
+            assert took < 3.0, f"stop while resuming took {took:.1f}s"
+        finally:
+            composed.services.remove(generator)
+            start_learning_stack(composed, "generator")
+        # The resume was called off: with the generator back, no run starts.
+        time.sleep(2.0)
+        st = c.state()
+        assert st.phase == "idle" and c.show("stop-resume").trials == 0, st
 
 
 @pytest.mark.timeout(300)

@@ -47,6 +47,11 @@ COUNTERS = ("applied", "stale", "duplicate", "no_active_step", "refused", "timeo
 # After this many steps in a row without a reward nobody is judging: the run
 # pauses instead of playing trials forever (see docs/coordinator.md).
 MAX_SILENT_STEPS = 3
+# How long `stop` waits for the run to end before it answers. The run sees
+# its stop within a fraction of a second in every phase (the play and the
+# reward wait both watch it), so this only bounds the answer; a run still
+# finishing then is reported as phase "stopping".
+STOP_ANSWER_S = 2.0
 
 
 @dataclass
@@ -86,7 +91,11 @@ class CoordinatorService:
         self._design: StateDesign | None = None
         self._status = coordinator_pb2.StepStatus(phase="idle")
         self._run_thread: threading.Thread | None = None
-        self._stop_run = threading.Event()
+        # Each run (or resume waiting to become one) has its own stop event:
+        # a stop can never be undone by the next run starting.
+        self._run_stop = threading.Event()
+        self._run_stop.set()
+        self._resuming: str | None = None  # the task a restart is about to resume
         self._streak = 0
         self._last_ignored_pub = 0.0
         self._status_pub = bus.publisher(session, self.keys.coordinator("step"), coordinator_pb2.StepStatus,
@@ -132,7 +141,11 @@ class CoordinatorService:
     def handle_learn(self, req: coordinator_pb2.LearnRequest) -> coordinator_pb2.TaskInfo:
         task = check_task_name(req.task)
         if self._running():
+            if self._run_stop.is_set():
+                raise Busy(f"task {self._rec.task!r} is stopping: try again in a moment")
             raise Busy(f"the coordinator is running task {self._rec.task!r}: `palro compose stop` first")
+        if self._resuming is not None:
+            raise Busy(f"the coordinator is resuming task {self._resuming!r}: `palro compose stop` first")
         info = self._model_info(req.model_id or self.store.current_model(task) or "latest")
         current = self.store.current_model(task)
         if current is not None and current != info.model_id and not req.new_model:
@@ -146,18 +159,37 @@ class CoordinatorService:
         active = {"task": task, "model_id": rec.model_id, "until_trial": until,
                   "stop_after_successes": int(req.stop_after_successes)}
         self.store.save_active(active)
-        self._start_run(rec, active)
+        run_stop = threading.Event()
+        with self._cond:
+            self._run_stop = run_stop
+        self._start_run(rec, active, run_stop)
         return self._task_info(rec)
 
     def handle_stop(self, _req) -> coordinator_pb2.StepStatus:
-        self._stop_run.set()
-        self.store.save_active(None)
+        """Stop the run in any phase; answers within STOP_ANSWER_S.
+
+        The step in progress is not rewarded: a resumed run plays it again.
+        A resume still waiting for the generator is called off too.
+        """
         with self._cond:
+            self._run_stop.set()
             self._cond.notify_all()
+        self.store.save_active(None)
         thread = self._run_thread
         if thread is not None:
-            thread.join(120)
+            thread.join(STOP_ANSWER_S)
+        if self._running():
+            self._set(phase="stopping", message="stopping after the step in progress")
         return self.status()
+
+    def stop_all(self) -> None:
+        """The service is going down: end the run, keep active.json so the
+        next start resumes it."""
+        with self._cond:
+            self._run_stop.set()
+            self._cond.notify_all()
+        if self._run_thread is not None:
+            self._run_thread.join(10)
 
     def handle_state(self, _req) -> coordinator_pb2.StepStatus:
         return self.status()
@@ -185,8 +217,9 @@ class CoordinatorService:
     def handle_play(self, req: coordinator_pb2.ComposePlayRequest) -> generator_pb2.PlayReply:
         """The greedy policy, played once as one sequence on the robot."""
         task = check_task_name(req.task)
-        if self._running():
-            raise Busy(f"the coordinator is learning task {self._rec.task!r}: `palro compose stop` first")
+        if self._running() or self._resuming is not None:
+            task_now = self._resuming or self._rec.task
+            raise Busy(f"the coordinator is learning task {task_now!r}: `palro compose stop` first")
         rec = self.store.load(task)
         if not 0.0 <= req.teacher_ratio <= 1.0:
             raise BadRequest(f"teacher ratio must be within [0, 1], not {req.teacher_ratio:g}")
@@ -301,18 +334,43 @@ class CoordinatorService:
             self._publish()
 
     # -- the run -------------------------------------------------------------
-    def resume(self, stop: threading.Event) -> None:
-        """After a crash or a restart: go on with the run active.json names."""
+    def pending_resume(self) -> tuple[TaskRecord, dict, threading.Event] | None:
+        """After a crash or a restart: the run active.json names, if any.
+
+        Read before the queries are served, so that a `learn` arriving while
+        the resume waits for the generator is refused, not run beside it.
+        """
         active = self.store.load_active()
         if not active:
-            return
+            return None
         try:
             rec = self.store.load(active["task"], active["model_id"])
         except (PalroError, ValueError, KeyError) as exc:
             log.error("cannot resume task %s: %s", active.get("task"), exc)
-            return
+            return None
+        run_stop = threading.Event()
+        with self._cond:
+            self._run_stop, self._resuming = run_stop, rec.task
+        return rec, active, run_stop
+
+    def resume(self, pending: tuple[TaskRecord, dict, threading.Event], stop: threading.Event) -> None:
+        """Go on with a pending run once the generator is there. Runs on its
+        own thread, so the queries are answered meanwhile: a `stop` while it
+        waits calls the resume off."""
+        try:
+            self._resume(*pending, stop)
+        finally:
+            with self._cond:
+                self._resuming = None
+
+    def _resume(self, rec: TaskRecord, active: dict, run_stop: threading.Event, stop: threading.Event) -> None:
+        self._set(phase="resuming", task=rec.task, model_id=rec.model_id, message="waiting for the generator")
         deadline = time.monotonic() + self.config.resume_wait_s
-        while not stop.is_set():
+        while True:
+            if stop.is_set() or run_stop.is_set():
+                log.info("resume of task %s called off", rec.task)
+                self._set(phase="idle", message="resume called off")
+                return
             try:
                 self._check_generator()
                 break
@@ -321,13 +379,16 @@ class CoordinatorService:
                     log.error("not resuming task %s: %s", rec.task, exc)
                     self._set(phase="idle", message=f"not resumed: {exc}")
                     return
-                stop.wait(0.5)
+                run_stop.wait(0.5)
         log.info("resuming task %s on model %s at trial %d (step %d)", rec.task, rec.model_id,
                  rec.table.trials + 1, len(rec.played))
-        self._start_run(rec, active)
+        with self._cond:
+            if run_stop.is_set():  # a stop between the check and here
+                self._status.phase = "idle"
+                return
+            self._start_run(rec, active, run_stop)
 
-    def _start_run(self, rec: TaskRecord, active: dict) -> None:
-        self._stop_run.clear()
+    def _start_run(self, rec: TaskRecord, active: dict, run_stop: threading.Event) -> None:
         design = StateDesign(rec.params.state_design, rec.params.length, rec.table.actions)
         with self._cond:
             self._rec, self._design = rec, design
@@ -339,17 +400,18 @@ class CoordinatorService:
         self._set(phase="playing", task=rec.task, model_id=rec.model_id, length=rec.params.length,
                   actions=rec.table.actions, mode="learn", state_design=rec.params.state_design,
                   on_bad=rec.params.on_bad, message="")
-        self._run_thread = threading.Thread(target=self._run, args=(rec, design, active), name="run", daemon=True)
+        self._run_thread = threading.Thread(target=self._run, args=(rec, design, active, run_stop), name="run",
+                                            daemon=True)
         self._run_thread.start()
 
-    def _run(self, rec: TaskRecord, design: StateDesign, active: dict) -> None:
+    def _run(self, rec: TaskRecord, design: StateDesign, active: dict, run_stop: threading.Event) -> None:
         p = rec.params
         rng = np.random.default_rng(p.q.seed)
         if rec.rng_state:
             rng.bit_generator.state = rec.rng_state
         message, silent = "", 0
         try:
-            while not self._stop_run.is_set():
+            while not run_stop.is_set():
                 until, enough = active.get("until_trial", 0), active.get("stop_after_successes", 0)
                 if until and rec.table.trials >= until:
                     message = f"ran to trial {until}"
@@ -359,7 +421,7 @@ class CoordinatorService:
                     break
                 if rec.current_trial != rec.table.trials + 1:
                     rec.current_trial, rec.played, rec.rewards = rec.table.trials + 1, [], []
-                result = self._trial(rec, design, rng)
+                result = self._trial(rec, design, rng, run_stop)
                 if result is None:
                     break  # stopped mid-trial: it goes on from its next step when resumed
                 silent = silent + result[1] if result[1] else 0
@@ -372,12 +434,13 @@ class CoordinatorService:
         finally:
             with self._cond:
                 self._active = None
-            if not self._stop_run.is_set():
+            if not run_stop.is_set():
                 self.store.save_active(None)
             self._set(phase="done" if message else "idle", message=message, deadline_ns=0)
             log.info("task %s: run ended (%s)", rec.task, message or "stopped")
 
-    def _trial(self, rec: TaskRecord, design: StateDesign, rng) -> tuple[bool, int] | None:
+    def _trial(self, rec: TaskRecord, design: StateDesign, rng,
+               run_stop: threading.Event) -> tuple[bool, int] | None:
         """Play the current trial from its next step; None if stopped.
         Returns (success, steps that timed out)."""
         p, t, trial = rec.params, rec.table, rec.current_trial
@@ -395,18 +458,21 @@ class CoordinatorService:
             self._set(phase="playing", trial=trial, step=k, state=t.states[s], action=a, primitive=name,
                       explored=not is_greedy(t.q[s], a), q=q_before, played=[t.actions[i] for i in rec.played],
                       deadline_ns=0)
-            self._play(rec, name)
+            if not self._play(rec, name, run_stop):
+                with self._cond:
+                    self._active = None
+                return None  # stopped while it played: the step is played again when resumed
             deadline = time.time() + p.reward_timeout_s
             self._set(phase="waiting", deadline_ns=int(deadline * 1e9))
             with self._cond:
-                while self._active.reward is None and not self._stop_run.is_set() and time.time() < deadline:
+                while self._active.reward is None and not run_stop.is_set() and time.time() < deadline:
                     self._cond.wait(min(0.5, max(deadline - time.time(), 0.01)))
                 reward = self._active.reward
                 if reward is not None:
                     self._rewarded[(rec.task, trial, k)] = True
                 if len(self._rewarded) > 1000:
                     self._rewarded.pop(next(iter(self._rewarded)))
-                if reward is None and self._stop_run.is_set():
+                if reward is None and run_stop.is_set():
                     self._active = None
                     return None
                 self._active = None
@@ -454,22 +520,29 @@ class CoordinatorService:
                 log.info("trial %d: %s %s", trial, "-".join(t.actions[i] for i in played),
                          "success" if success else "failed")
                 return success, timeouts
-            if self._stop_run.is_set():
+            if run_stop.is_set():
                 return None
         return False, timeouts
 
-    def _play(self, rec: TaskRecord, name: str) -> None:
-        from palro_svc.generator.client import play
+    def _play(self, rec: TaskRecord, name: str, run_stop: threading.Event) -> bool:
+        """Play one step; False if the run was stopped before it ended (the
+        motion on the robot finishes by itself: the generator keeps it safe)."""
+        from palro_svc.generator.client import PlayCancelled, play
 
         req = generator_pb2.PlayRequest(model_id=rec.model_id, primitives=[name],
                                         teacher_ratio=rec.params.teacher_ratio, tag=f"compose {rec.task}")
-        play(self.session, self.keys.robot, req)
+        try:
+            play(self.session, self.keys.robot, req, cancel=run_stop)
+        except PlayCancelled:
+            return False
+        return True
 
 
 def run(bus_config: bus.BusConfig, config: CoordinatorConfig, stop: threading.Event) -> None:
     with bus.open_session(bus_config) as session:
         svc = CoordinatorService(session, bus_config.robot, config)
         k, r = svc.keys, svc.refusals
+        pending = svc.pending_resume()
         sub = bus.subscribe(session, k.reward, coordinator_pb2.Reward, svc.on_reward, r)
         served = [
             bus.serve(session, k.coordinator("learn"), coordinator_pb2.LearnRequest, svc.handle_learn, r,
@@ -486,15 +559,15 @@ def run(bus_config: bus.BusConfig, config: CoordinatorConfig, stop: threading.Ev
         log.info("coordinator up for robot %s, tables in %s", k.robot, svc.store.root)
         status = threading.Thread(target=svc.run_status, args=(stop,), name="status", daemon=True)
         status.start()
-        svc.resume(stop)
+        resume = threading.Thread(target=svc.resume, args=(pending, stop), name="resume", daemon=True)
+        if pending is not None:
+            resume.start()
         try:
             stop.wait()
         finally:
-            svc._stop_run.set()
-            with svc._cond:
-                svc._cond.notify_all()
-            if svc._run_thread is not None:
-                svc._run_thread.join(10)
+            if resume.is_alive():
+                resume.join(5)
+            svc.stop_all()
             token.undeclare()
             for s in served:
                 s.undeclare()

@@ -8,6 +8,7 @@ angles the robot reached and the teacher take, and whether it stayed upright.
 
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -72,9 +73,18 @@ class Timeline:
         return max((tilt for _, _, tilt in self._during() if tilt_known(tilt)), default=float("nan"))
 
 
+class PlayCancelled(Exception):
+    """`play` stopped waiting because its caller's cancel event was set."""
+
+
 def play(session, robot: str, request: generator_pb2.PlayRequest, on_status=None,
-         timeout: float | None = None) -> tuple[generator_pb2.PlayReply, Timeline]:
-    """Start a play and wait for it to end; returns its reply and timeline."""
+         timeout: float | None = None,
+         cancel: threading.Event | None = None) -> tuple[generator_pb2.PlayReply, Timeline]:
+    """Start a play and wait for it to end; returns its reply and timeline.
+
+    With `cancel`, setting it ends the wait within half a second
+    (PlayCancelled); the motion itself goes on to its end on the generator.
+    """
     keys = RobotKeys(robot)
     statuses: bus.Latest = bus.Latest()
     timeline = Timeline()
@@ -100,6 +110,8 @@ def play(session, robot: str, request: generator_pb2.PlayRequest, on_status=None
         reply_box.append(reply)
         deadline = time.monotonic() + (timeout or reply.duration_s * 3 + 30)
         while True:
+            if cancel is not None and cancel.is_set():
+                raise PlayCancelled(f"stopped waiting for play {reply.play_id}")
             st = statuses.wait(0.5)
             if st is None:
                 st = bus.call(session, keys.generator("state"), generator_pb2.StopRequest(),
