@@ -201,7 +201,7 @@ def part2(seconds: float) -> dict:
                         instructor_wrong += 1
             steps = sum(len(res.played) for res in results)
             png = ROOT / "bench" / "results" / "coordinator_robot_curve.png"
-            from palro_svc.coordinator import figures
+            from palro_svc import figures
 
             ok = np.array(info.trial_success, float)
             figures.learning_curve_png(png, [("trial right (instructor's judgement)", ok),
@@ -282,7 +282,7 @@ def main() -> None:
         p1 = json.loads((ROOT / "bench" / "results" / "coordinator.json").read_text())["part1"]
     else:
         p1 = part1(args.repeats)
-    from palro_svc.coordinator import figures
+    from palro_svc import figures
 
     results = ROOT / "bench" / "results"
     results.mkdir(parents=True, exist_ok=True)

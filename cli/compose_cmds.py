@@ -193,7 +193,7 @@ def show(
     """The task's Q table (heat map), its learning curve and greedy sequence."""
     from google.protobuf.json_format import MessageToDict
 
-    from palro_svc.coordinator import figures
+    from palro_svc import figures
     from palro_svc.coordinator.client import CoordinatorClient
 
     with busmod.open_session(bus) as session:
@@ -270,7 +270,7 @@ def curve(
     out: Annotated[Optional[Path], typer.Option("--out", help="write Figure 5 (a) as a PNG here")] = None,
 ) -> None:
     """Figure 5 (a) without a robot: a judge that knows the target says good/bad."""
-    from palro_svc.coordinator import figures
+    from palro_svc import figures
     from palro_svc.coordinator.qlearning import QConfig, learning_curve, parse_target
 
     if not 1 <= runs <= 10000 or not 1 <= trials <= 100000:

@@ -9,6 +9,7 @@ import typer
 
 from palro_cli.common import bus_command
 from palro_svc import bus as busmod
+from palro_svc.robot import registry
 from palro_svc.lifecycle import install_stop_signals, setup_logging
 
 
@@ -34,9 +35,10 @@ def sim(
     duration: Annotated[float, typer.Option(help="stop after this many simulated s (0 = never)")] = 0.0,
     teach_joints: Annotated[str, typer.Option(help="joints made compliant in teach mode, comma separated "
                                               "(default: all with --fixed-base, else head and arms)")] = "",
-    backend: Annotated[str, typer.Option(help="the robot backend: pybullet (the emulator), skeleton (numpy-only "
-                                         "ideal servos: no IMU, no renderer; the adapter example), or another "
-                                         "registered in palro_svc.robot.service.BACKENDS")] = "pybullet",
+    backend: Annotated[str, typer.Option(help="the robot backend: " + ", ".join(registry.names()) + " (pybullet "
+                                         "is the emulator, skeleton numpy-only ideal servos; any installed "
+                                         "package adds its robot under the palro.backends entry point)")
+                       ] = "pybullet",
     bus: busmod.BusConfig,
 ) -> None:
     """Run the PyBullet emulator of the 20-joint humanoid (or another backend) on the bus."""
@@ -54,13 +56,8 @@ def sim(
         state_rate_hz=state_hz, speed=speed, watchdog_s=watchdog,
         initial_mode=initial_mode, duration_s=duration, service="sim",
     )
+    # The backend checks the names against its own joints (a robot need not be a PALRO).
     joints = [j.strip() for j in teach_joints.split(",") if j.strip()] or None
-    if joints:
-        from palro_svc.robot.model import JOINT_NAMES
-
-        unknown = [j for j in joints if j not in JOINT_NAMES]
-        if unknown:
-            raise BadRequest(f"unknown joint(s) in --teach-joints: {', '.join(unknown)}")
     sim_service.run(bus, sim_service.SimConfig(physics_hz, fixed_base, gui, node, joints, backend), stop)
 
 

@@ -1,9 +1,10 @@
 """A PALRO-class humanoid as a table, and the URDF generated from it.
 
-`python -m palro_sim.humanoid` writes `sim/palro.urdf` (deterministic: the same
-table always gives the same bytes, so the committed file can be checked for
-staleness). `load_model()` reads that file back as the `RobotModel` every
-palro process agrees on.
+`python -m palro_sim.humanoid` writes `palro_svc/robot/palro.urdf`
+(deterministic: the same table always gives the same bytes, so the committed
+file can be checked for staleness). `palro_svc.robot.palro.load_model()` reads
+that file back as the `RobotModel` every palro process agrees on; the home
+pose is `palro_svc.robot.palro.HOME`.
 
 Frames
 ------
@@ -76,24 +77,12 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from palro_svc.bus.keys import DEFAULT_ROBOT
-from palro_svc.robot.model import JOINT_NAMES, RobotModel
+from palro_svc.robot.model import JOINT_NAMES
+# load_model stays importable from here for the callers that build the
+# emulated robot (tests, benches); it lives with the model in palro_svc.robot.
+from palro_svc.robot.palro import HOME, URDF_PATH, load_model  # noqa: F401
 
-URDF_PATH = Path(__file__).with_name("palro.urdf")
 ROBOT_NAME = "palro"
-
-# The standing pose: knees slightly bent (hip -t, knee +2t, ankle -t keeps
-# the torso upright and the soles flat), arms a little out and bent so the
-# hands clear the hips.
-HOME: dict[str, float] = {
-    "head_pan": 0.0, "head_tilt": 0.0,
-    "l_shoulder_pitch": 0.0, "l_shoulder_roll": 0.15, "l_elbow": 0.35,
-    "r_shoulder_pitch": 0.0, "r_shoulder_roll": 0.15, "r_elbow": 0.35,
-    "l_hip_yaw": 0.0, "l_hip_roll": 0.0, "l_hip_pitch": -0.25,
-    "l_knee": 0.5, "l_ankle_pitch": -0.25, "l_ankle_roll": 0.0,
-    "r_hip_yaw": 0.0, "r_hip_roll": 0.0, "r_hip_pitch": -0.25,
-    "r_knee": 0.5, "r_ankle_pitch": -0.25, "r_ankle_roll": 0.0,
-}
 
 # -- colours (rgba): left limbs blue, right limbs red, so a picture or the GUI
 # shows at once which side moved.
@@ -351,12 +340,6 @@ def urdf_text() -> str:
 
 def total_mass() -> float:
     return math.fsum(link.mass for link in robot_table()[0])
-
-
-def load_model(robot_id: str = DEFAULT_ROBOT, **kw) -> RobotModel:
-    """The emulated robot's model: limits from sim/palro.urdf, home = HOME."""
-    kw.setdefault("backend", "pybullet")
-    return RobotModel.from_urdf(URDF_PATH.read_text(), robot_id, home=HOME, **kw)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,7 +1,8 @@
 """The PyBullet emulator behind the generic `RobotBackend` interface.
 
-With `palro_sim.replay` (which borrows its ground, URDF loading and camera from
-here) this is the only code that imports PyBullet. Every call names its
+With `palro_sim.scene` (the ground, URDF loading and camera it shares with
+the render worker and `palro_sim.replay`) this is the only code that drives
+PyBullet's physics. Every call names its
 physics client (`physicsClientId`), so several emulated robots can live in
 one process, and the control and safety logic stays plain numpy elsewhere.
 
@@ -17,15 +18,16 @@ legs); `set_guide` plays the hand.
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from typing import Sequence
 
 import numpy as np
 import pybullet as p
 
-from palro_svc.robot.backend import Measured, RobotBackend
+from palro_sim.scene import joint_indices, load_urdf, make_ground
+from palro_svc.robot.backend import BackendOptions, Measured, RobotBackend
+from palro_svc.robot.camera import Camera
 from palro_svc.robot.model import RobotModel
+from palro_svc.robot.palro import UPPER_BODY, load_model
 
 
 # Position-motor gains of PyBullet's implicit servo (dimensionless: the
@@ -65,20 +67,15 @@ SOLVER_ITERATIONS = 20
 # into the stop removed (an inelastic end stop), so the physical and the
 # reported angles never pass the limits (issue 13: goal 0.002 rad).
 LIMIT_SLACK = 0.0  # rad of overshoot tolerated before a joint is put back
-# The joints a free-standing robot makes compliant in teach mode: the
-# instructor moves the head and arms while the legs hold the robot up, as on
-# a real PALRO. A pinned robot cannot fall, so there every joint is.
-UPPER_BODY: tuple[str, ...] = (
-    "head_pan", "head_tilt",
-    "l_shoulder_pitch", "l_shoulder_roll", "l_elbow",
-    "r_shoulder_pitch", "r_shoulder_roll", "r_elbow",
-)
+# The joints a free-standing robot makes compliant in teach mode are
+# UPPER_BODY: the instructor moves the head and arms while the legs hold the
+# robot up, as on a real PALRO. A pinned robot cannot fall, so there every joint is.
 
 
 class PyBulletBackend(RobotBackend):
     """One emulated humanoid on a flat floor.
 
-    `model` defaults to `palro_sim.humanoid.load_model()`; its `urdf` text is what
+    `model` defaults to `palro_svc.robot.palro.load_model()`; its `urdf` text is what
     PyBullet loads. The robot spawns in `start_pose` (default: the model's
     home pose) with its lowest point on the floor, or with its torso pinned in
     the air when `fixed_base` is set.
@@ -89,6 +86,17 @@ class PyBulletBackend(RobotBackend):
     """
 
     simulated = True
+
+    @classmethod
+    def from_options(cls, options: BackendOptions) -> "PyBulletBackend":
+        """`palro sim --backend pybullet` (registered in pyproject.toml)."""
+        return cls(
+            load_model(options.robot_id, backend=options.backend),
+            physics_hz=options.rate_hz,
+            fixed_base=options.fixed_base,
+            gui=options.gui,
+            teach_joints=options.teach_joints,
+        )
 
     def __init__(
         self,
@@ -103,7 +111,6 @@ class PyBulletBackend(RobotBackend):
         teach_joints: Sequence[str] | None = None,
     ):
         if model is None:
-            from palro_sim.humanoid import load_model
             model = load_model()
         if not model.urdf:
             raise ValueError("the robot model carries no URDF text to load")
@@ -263,11 +270,8 @@ class PyBulletBackend(RobotBackend):
             self._steps += 1
 
     def render_png(self, width: int, height: int, yaw: float, pitch: float, distance: float) -> bytes:
-        """A picture from a camera orbiting the robot, by the CPU tiny renderer.
-
-        Degrees, as in the RenderRequest: yaw 0 puts the camera in front of
-        the robot's starting heading (+x), +90 at its left side, and -90 at
-        its right; pitch < 0 looks down from above.
+        """A picture from a camera orbiting the robot (`palro_svc.robot.camera.Camera`),
+        by the CPU tiny renderer.
 
         Drawn by a worker process (palro_sim.render_worker) from the pose of
         the last physics step: PyBullet holds the GIL while it draws, and
@@ -276,11 +280,12 @@ class PyBulletBackend(RobotBackend):
         from palro_sim.render_process import RenderProcess
         from palro_svc.errors import PalroError
 
+        camera = Camera(width, height, yaw, pitch, distance)
         q, base, orn = self._snapshot
         if self._renderer is None:
             self._renderer = RenderProcess(self.model.urdf, self.model.names, self.fixed_base)
         try:
-            return self._renderer.render(q, base, orn, width, height, yaw, pitch, distance)
+            return self._renderer.render(q, base, orn, camera)
         except (OSError, RuntimeError, ValueError) as exc:
             raise PalroError(f"the render failed: {exc}") from None
 
@@ -436,77 +441,6 @@ class PyBulletBackend(RobotBackend):
         if self._sliders:
             p.removeAllUserParameters(physicsClientId=self._cid)
             self._sliders = []
-
-
-# -- shared with sim.replay -------------------------------------------------------
-
-def make_ground(cid: int) -> int:
-    """The floor: a true plane for contact (no edges to fall off), drawn as a
-    thin box because the tiny renderer draws boxes reliably."""
-    col = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=cid)
-    vis = p.createVisualShape(
-        p.GEOM_BOX, halfExtents=[3.0, 3.0, 0.001], rgbaColor=[0.55, 0.6, 0.55, 1.0],
-        visualFramePosition=[0, 0, -0.001], physicsClientId=cid,
-    )
-    return p.createMultiBody(0, col, vis, [0, 0, 0], physicsClientId=cid)
-
-
-def load_urdf(cid: int, urdf: str, *, fixed_base: bool) -> int:
-    """Load a robot from its URDF text, 1 m up; returns the body id."""
-    # loadURDF wants a file; the model's text is the truth (it may have
-    # come over the bus), so write it out rather than trusting a path.
-    fd, path = tempfile.mkstemp(suffix=".urdf", prefix="palro_")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(urdf)
-        # Inertia from the file: otherwise PyBullet recomputes it from the
-        # collision shapes and ignores the servo-inertia floor.
-        flags = p.URDF_USE_INERTIA_FROM_FILE | p.URDF_MAINTAIN_LINK_ORDER
-        body = p.loadURDF(
-            path, [0, 0, 1.0], [0, 0, 0, 1], useFixedBase=fixed_base,
-            flags=flags, physicsClientId=cid,
-        )
-    finally:
-        os.unlink(path)
-    if body < 0:
-        raise RuntimeError("PyBullet could not load the robot URDF")
-    return body
-
-
-def joint_indices(cid: int, body: int, names: Sequence[str]) -> list[int]:
-    """PyBullet's joint index of each name, in the order given."""
-    by_name = {}
-    for i in range(p.getNumJoints(body, physicsClientId=cid)):
-        by_name[p.getJointInfo(body, i, physicsClientId=cid)[1].decode()] = i
-    missing = [n for n in names if n not in by_name]
-    if missing:
-        raise ValueError(f"URDF lacks joints: {', '.join(missing)}")
-    return [by_name[n] for n in names]
-
-
-def camera_rgb(
-    cid: int, xy: Sequence[float], width: int, height: int, yaw: float, pitch: float, distance: float,
-) -> np.ndarray:
-    """(H, W, 3) uint8: a camera orbiting the point (x, y, 0.2), mid-height of
-    the standing robot, drawn by the CPU tiny renderer.
-
-    Degrees: yaw 0 looks at the robot from the front of its starting heading
-    (+x), +90 from its left side, -90 from its right; pitch < 0 looks down."""
-    width, height = int(width), int(height)
-    if width <= 0 or height <= 0:
-        raise ValueError("image width and height must be positive")
-    view = p.computeViewMatrixFromYawPitchRoll(
-        # PyBullet's yaw 0 sits on -y (the robot's right side).
-        cameraTargetPosition=[float(xy[0]), float(xy[1]), 0.2], distance=float(distance),
-        yaw=float(yaw) + 90.0, pitch=float(pitch), roll=0.0, upAxisIndex=2, physicsClientId=cid,
-    )
-    proj = p.computeProjectionMatrixFOV(
-        fov=45.0, aspect=width / height, nearVal=0.01, farVal=20.0, physicsClientId=cid,
-    )
-    _, _, rgba, _, _ = p.getCameraImage(
-        width, height, view, proj, renderer=p.ER_TINY_RENDERER, physicsClientId=cid,
-    )
-    return np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[:, :, :3]
 
 
 def _teach_mask(model: RobotModel, names: Sequence[str] | None, fixed_base: bool) -> np.ndarray:

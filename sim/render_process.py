@@ -7,10 +7,13 @@ render_worker's docstring). No PyBullet here.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import struct
 import sys
 from typing import BinaryIO
+
+from palro_svc.robot.camera import Camera
 
 
 def read_frame(f: BinaryIO) -> bytes | None:
@@ -48,14 +51,13 @@ class RenderProcess:
         )
         write_frame(self._proc.stdin, self._setup)
 
-    def render(self, q, base, orn, width: int, height: int, yaw: float, pitch: float, distance: float) -> bytes:
+    def render(self, q, base, orn, camera: Camera) -> bytes:
         import select
 
         if self._proc is None or self._proc.poll() is not None:
             self._start()
         req = {"q": [float(v) for v in q], "base": [float(v) for v in base], "orn": [float(v) for v in orn],
-               "width": int(width), "height": int(height), "yaw": float(yaw), "pitch": float(pitch),
-               "distance": float(distance)}
+               "camera": dataclasses.asdict(camera)}
         try:
             write_frame(self._proc.stdin, json.dumps(req).encode())
             ready, _, _ = select.select([self._proc.stdout], [], [], self._timeout)

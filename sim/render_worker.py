@@ -11,7 +11,7 @@ Protocol on stdin/stdout, one frame each way per request: a 4-byte
 big-endian length, then that many bytes. The first frame to the worker is a
 JSON object `{"urdf": ..., "names": [...], "fixed_base": bool}`; every later
 one is a JSON request `{"q": [...], "base": [x, y, z], "orn": [x, y, z, w],
-"width", "height", "yaw", "pitch", "distance"}`. Each reply is a JSON header
+"camera": {the fields of palro_svc.robot.camera.Camera}}`. Each reply is a JSON header
 frame `{"ok": true}` or `{"ok": false, "error": "..."}`, followed on success
 by a frame holding the PNG.
 """
@@ -23,13 +23,14 @@ import json
 import sys
 
 from palro_sim.render_process import read_frame, write_frame
+from palro_svc.robot.camera import Camera
 
 
 def main() -> int:
     import pybullet as p
     from PIL import Image
 
-    from palro_sim.pybullet_backend import camera_rgb, joint_indices, load_urdf, make_ground
+    from palro_sim.scene import camera_rgb, joint_indices, load_urdf, make_ground
 
     inp, out = sys.stdin.buffer, sys.stdout.buffer
     first = read_frame(inp)
@@ -46,8 +47,7 @@ def main() -> int:
             for j, q in zip(joints, req["q"]):
                 p.resetJointState(body, j, float(q), 0.0, physicsClientId=cid)
             p.resetBasePositionAndOrientation(body, req["base"], req["orn"], physicsClientId=cid)
-            rgb = camera_rgb(cid, req["base"][:2], req["width"], req["height"], req["yaw"], req["pitch"],
-                             req["distance"])
+            rgb = camera_rgb(cid, req["base"][:2], Camera(**req["camera"]))
             buf = io.BytesIO()
             Image.fromarray(rgb, "RGB").save(buf, format="PNG")
         except Exception as exc:  # reported to the emulator, which answers the query with it

@@ -6,7 +6,7 @@ of the HOME pose, so the feet of a standing performance are on the floor.
 Leg motions that would move the torso (a squat, a turn on the hip yaws) show
 the feet moving instead; pass `base_height` to lower the torso for a squat.
 
-    from palro_sim.humanoid import load_model
+    from palro_svc.robot.palro import load_model
     from palro_sim.replay import render_animation, render_still
 
     model = load_model()
@@ -14,8 +14,8 @@ the feet moving instead; pass `base_height` to lower the torso for a squat.
     render_still(model, model.home, "home.png")
 
 Frames are sampled from the time series at `fps` (linear interpolation
-between samples), drawn by the CPU tiny renderer from a fixed camera (the
-conventions of `PyBulletBackend.render_png`), and written atomically. A GIF
+between samples), drawn by the CPU tiny renderer from a fixed camera
+(`palro_svc.robot.camera.Camera`, as the robot node's), and written atomically. A GIF
 shares one palette over all frames and stores only what changed from the
 frame before, so a 40 s take at 10 fps, 480x360 stays around a megabyte.
 """
@@ -32,16 +32,15 @@ import numpy as np
 import pybullet as p
 from PIL import Image
 
+from palro_sim.scene import camera_rgb, joint_indices, load_urdf, make_ground
 from palro_svc.robot.backend import RenderUnsupported
+from palro_svc.robot.camera import Camera
 from palro_svc.robot.model import RobotModel
 from palro_svc.store_io import atomic_replace, atomic_write_bytes
-from palro_sim.pybullet_backend import camera_rgb, joint_indices, load_urdf, make_ground
 
 # GIF delays are whole centiseconds and browsers slow anything under 2 cs
 # down to 10 cs, so 50 fps is the ceiling.
 MAX_FPS = 50.0
-MAX_SIZE = (1920, 1080)
-MIN_SIZE = 16
 # Positions this far outside a joint's limits are taken for a unit mistake
 # (degrees) rather than a servo overshoot (< 0.05 rad); nearer ones are clipped.
 LIMIT_SLACK = 0.2  # rad
@@ -69,9 +68,9 @@ def render_animation(
     """Render the performance `positions` (T, N) rad at `times_s` (T,) s to
     `out_path`: `.gif` (Pillow), or `.mp4` when imageio-ffmpeg is installed.
 
-    The camera is the robot node's: degrees, yaw 0 in front of the robot,
-    +90 at its left; pitch < 0 looks down; `distance` m from a point 0.2 m
-    above the floor. `base_height` is the torso centre's height above the
+    The camera is the robot node's (`Camera`): degrees, yaw 0 in front of
+    the robot, +90 at its left; pitch < 0 looks down; `distance` m from a
+    point 0.2 m above the floor. `base_height` is the torso centre's height above the
     floor, m (None: standing in HOME). Returns the path written.
 
     A GIF merges identical consecutive frames into one longer frame, so a
@@ -79,7 +78,7 @@ def render_animation(
     """
     out = Path(out_path)
     kind = _kind(out)
-    _check_camera(width, height, yaw, pitch, distance)
+    camera = Camera(width, height, yaw, pitch, distance)
     q = _check_positions(model, positions)
     frames_t = frame_times(times_s, fps, len(q))
     if len(frames_t) * width * height > MAX_PIXELS:
@@ -91,14 +90,14 @@ def render_animation(
     with _Stage(model, base_height) as stage:
         def frames() -> Iterator[np.ndarray]:
             for pose in poses:
-                yield stage.draw(pose, width, height, yaw, pitch, distance)
+                yield stage.draw(pose, camera)
 
         if kind == "gif":
             sample = poses[np.unique(np.linspace(0, len(poses) - 1, PALETTE_SAMPLES).round().astype(int))]
-            palette = _palette([stage.draw(x, width, height, yaw, pitch, distance) for x in sample])
+            palette = _palette([stage.draw(x, camera) for x in sample])
             atomic_write_bytes(out, _gif(frames(), palette, _delays_ms(len(poses), fps)))
         else:
-            _write_mp4(out, frames(), width, height, fps)
+            _write_mp4(out, frames(), camera, fps)
     return out
 
 
@@ -118,13 +117,13 @@ def render_still(
     out = Path(out_path)
     if out.suffix.lower() != ".png":
         raise ValueError(f"a still is written as .png, not {out.suffix or 'no suffix'!r}")
-    _check_camera(width, height, yaw, pitch, distance)
+    camera = Camera(width, height, yaw, pitch, distance)
     pose = np.asarray(pose, dtype=float)
     if pose.shape != (model.n,):
         raise ValueError(f"a still takes one pose of {model.n} joint angles, got shape {pose.shape}")
     q = _check_positions(model, pose[None, :])
     with _Stage(model, base_height) as stage:
-        rgb = stage.draw(q[0], width, height, yaw, pitch, distance)
+        rgb = stage.draw(q[0], camera)
     buf = io.BytesIO()
     Image.fromarray(rgb, "RGB").save(buf, format="PNG", optimize=True)
     atomic_write_bytes(out, buf.getvalue())
@@ -205,10 +204,10 @@ class _Stage:
         for j, x in zip(self._joints, q):
             p.resetJointState(self._body, j, float(x), 0.0, physicsClientId=self._cid)
 
-    def draw(self, q: np.ndarray, width: int, height: int, yaw: float, pitch: float, distance: float) -> np.ndarray:
+    def draw(self, q: np.ndarray, camera: Camera) -> np.ndarray:
         """(H, W, 3) uint8: the robot in pose `q`."""
         self._pose(q)
-        return camera_rgb(self._cid, (0.0, 0.0), width, height, yaw, pitch, distance)
+        return camera_rgb(self._cid, (0.0, 0.0), camera)
 
     def __enter__(self) -> "_Stage":
         return self
@@ -232,15 +231,6 @@ def _kind(out: Path) -> str:
             ) from None
         return "mp4"
     raise ValueError(f"an animation is written as .gif or .mp4, not {out.suffix or 'no suffix'!r}")
-
-
-def _check_camera(width: int, height: int, yaw: float, pitch: float, distance: float) -> None:
-    if not (MIN_SIZE <= width <= MAX_SIZE[0] and MIN_SIZE <= height <= MAX_SIZE[1]):
-        raise ValueError(f"image size must be within {MIN_SIZE}x{MIN_SIZE} .. {MAX_SIZE[0]}x{MAX_SIZE[1]}")
-    if int(width) != width or int(height) != height:
-        raise ValueError("image width and height must be whole pixels")
-    if not all(math.isfinite(v) for v in (yaw, pitch, distance)) or distance <= 0:
-        raise ValueError("yaw and pitch must be finite degrees and distance a positive length")
 
 
 def _check_positions(model: RobotModel, positions: np.ndarray) -> np.ndarray:
@@ -293,13 +283,13 @@ def _gif(frames: Iterator[np.ndarray], palette: Image.Image, delays_ms: list[int
     return buf.getvalue()
 
 
-def _write_mp4(out: Path, frames: Iterator[np.ndarray], width: int, height: int, fps: float) -> None:
+def _write_mp4(out: Path, frames: Iterator[np.ndarray], camera: Camera, fps: float) -> None:
     import imageio_ffmpeg
 
     with atomic_replace(out, suffix=".mp4") as tmp:
         # H.264 in yuv420p wants even sizes; a block of 2 pads at most a pixel.
         writer = imageio_ffmpeg.write_frames(
-            str(tmp), (width, height), fps=fps, codec="libx264", pix_fmt_out="yuv420p",
+            str(tmp), (camera.width, camera.height), fps=fps, codec="libx264", pix_fmt_out="yuv420p",
             macro_block_size=2, ffmpeg_log_level="error",
         )
         writer.send(None)

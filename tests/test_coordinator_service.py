@@ -163,8 +163,10 @@ def test_a_coordinator_without_a_generator_says_so(composed):
 def test_rewards_go_to_their_step_only_and_are_saved_before_the_ack(composed):
     def noise(client, st):
         # a stale one (an older trial), then a reward with no trial: the step waiting now
-        client.send_reward(make_reward(True, "cli", task="manual", trial=st.trial - 1 if st.trial > 1 else 99,
-                                       step=st.step))
+        # Waited for: its count must not be taken for the real reward's answer.
+        what, *_ = client.reward_and_wait(make_reward(True, "cli", task="manual",
+                                                      trial=st.trial - 1 if st.trial > 1 else 99, step=st.step))
+        assert what in ("stale", "duplicate"), what
 
     with bus.open_session(composed.bus_config()) as s:
         c = CoordinatorClient(s, "r1")
@@ -181,7 +183,7 @@ def test_rewards_go_to_their_step_only_and_are_saved_before_the_ack(composed):
                 if judge.pump():
                     # the acknowledgement came: the update is on disk already
                     on_disk = json.loads(path.read_text())
-                    assert on_disk["table"]["updates"] == len(judge.acks)
+                    assert on_disk["table"]["updates"] == len(judge.acks), judge.acks
                 time.sleep(0.05)
             # A duplicate for the last step, after the fact.
             last_trial, last_step, _ = judge.acks[-1]

@@ -82,7 +82,12 @@ def test_the_install_is_not_editable_and_carries_every_data_file(installed):
     assert not list(site.glob("__editable__*")), "an editable install"
     missing = [f"{pkg}/{f}" for pkg, files in data_files().items() for f in files if not (site / pkg / f).is_file()]
     assert not missing, f"not installed: {missing}"
-    assert len(data_files()["palro_choreo"]) >= 7 and "palro.urdf" in data_files()["palro_sim"]
+    assert len(data_files()["palro_choreo"]) >= 7 and "robot/palro.urdf" in data_files()["palro_svc"]
+    # The robots come from the installed metadata (the palro.backends entry points).
+    r = subprocess.run([str(venv / "bin" / "python"), "-c",
+                        "from palro_svc.robot import registry; print(*registry.names())"],
+                       cwd=venv.parent, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and {"pybullet", "skeleton"} <= set(r.stdout.split()), r.stderr
 
 
 @pytest.mark.timeout(400)

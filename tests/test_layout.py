@@ -1,7 +1,8 @@
-"""The house: no import cycles between palro's modules, and zenoh only under bus/.
+"""The house: no import cycles between palro's modules, each module on its
+floor (nothing imports from a higher floor), and zenoh only under bus/.
 
-Local imports (inside functions) count too: a cycle hidden by a local import
-is still a cycle in the design.
+Local imports (inside functions) count too: a cycle or an arrow back up
+hidden by a local import is still one in the design.
 """
 
 from __future__ import annotations
@@ -97,3 +98,62 @@ def test_only_the_bus_package_imports_zenoh():
                 for n in ast.walk(ast.parse(path.read_text())))
     )
     assert users == []
+
+
+# The floors of docs/layout.md, from the ground up: a module may import from
+# its own floor and the ones below, never from one above. The longest prefix
+# names a module's floor; a new package gets its floor here and in the doc.
+FLOORS: tuple[tuple[str, ...], ...] = (
+    ("palro_svc", "palro_svc.errors", "palro_svc.paths", "palro_svc.store_io", "palro_svc.lifecycle"),
+    ("palro_svc.bus",),
+    ("palro_svc.rnnpb",),
+    ("palro_svc.robot",),
+    # The emulator is a robot backend: above the robot contract it implements.
+    ("palro_svc.recorder", "palro_svc.trainer", "palro_svc.generator", "palro_sim"),
+    ("palro_svc.coordinator", "palro_svc.voice", "palro_svc.viewer"),
+    ("palro_svc.jobs",),
+    ("palro_cli",),
+)
+
+# Arrows back up that are being removed, each with who removes it. An entry
+# whose arrow is gone fails test_the_allowed_arrows_back_up_still_exist: delete it then.
+ALLOWED_UP: dict[tuple[str, str], str] = {
+    # rnnpb takes the joint names as an argument instead of knowing the robot's: the rnnpb helper.
+    ("palro_svc.rnnpb.data", "palro_svc.robot.model"): "rnnpb helper",
+}
+
+
+def floor_of(module: str) -> int:
+    best, floor = "", None
+    for k, names in enumerate(FLOORS):
+        for prefix in names:
+            if (module == prefix or module.startswith(prefix + ".")) and len(prefix) > len(best):
+                best, floor = prefix, k
+    if floor is None:
+        raise AssertionError(f"{module} stands on no floor: give its package one in FLOORS and docs/layout.md")
+    return floor
+
+
+def _arrows_back_up(graph: dict[str, set[str]]) -> set[tuple[str, str]]:
+    return {(a, b) for a, deps in graph.items() for b in deps if floor_of(b) > floor_of(a)}
+
+
+def test_every_module_stands_on_a_floor():
+    for name in _modules():
+        floor_of(name)
+
+
+def test_nothing_imports_from_a_higher_floor():
+    up = _arrows_back_up(_graph()) - set(ALLOWED_UP)
+    assert not up, f"imports from a higher floor (importer, imported), move one of each: {sorted(up)}"
+
+
+def test_the_allowed_arrows_back_up_still_exist():
+    gone = set(ALLOWED_UP) - _arrows_back_up(_graph())
+    assert not gone, f"no longer imported, delete these from ALLOWED_UP: {sorted(gone)}"
+
+
+def test_the_floor_check_sees_an_arrow_back_up():
+    graph = {"palro_svc.bus.session": {"palro_svc.errors"}, "palro_svc.errors": {"palro_svc.robot.model"},
+             "palro_svc.robot.model": set()}
+    assert _arrows_back_up(graph) == {("palro_svc.errors", "palro_svc.robot.model")}

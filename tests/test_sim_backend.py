@@ -9,12 +9,16 @@ enough for headless training runs.
 from __future__ import annotations
 
 import io
+import subprocess
+import sys
 import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
 from PIL import Image
 
+from palro.v1 import robot_pb2
+from palro_svc.robot.camera import Camera
 from palro_svc.robot.model import JOINT_NAMES
 from palro_svc.robot.safety import SafetyFilter
 from palro_sim import humanoid
@@ -96,7 +100,7 @@ def test_total_mass_and_standing_height_are_palro_like(model):
 @pytest.mark.timeout(20)
 def test_committed_urdf_is_what_the_generator_writes():
     assert humanoid.URDF_PATH.read_text() == humanoid.urdf_text(), (
-        "sim/palro.urdf is stale: run `python -m palro_sim.humanoid`"
+        "palro_svc/robot/palro.urdf is stale: run `python -m palro_sim.humanoid`"
     )
 
 
@@ -366,6 +370,40 @@ def test_render_png_is_a_picture_of_the_requested_size(standing):
     r, g, b_ = pixels[..., 0], pixels[..., 1], pixels[..., 2]
     assert np.sum((b_ > r + 60) & (b_ > g + 30)) > 20
     assert np.sum((r > g + 60) & (r > b_ + 60)) > 20
+
+
+@pytest.mark.timeout(20)
+def test_a_camera_takes_a_render_requests_fields_and_defaults_for_the_rest():
+    assert Camera.from_request(robot_pb2.RenderRequest()) == Camera(640, 480, 30.0, -15.0, 1.0)
+    # yaw and pitch 0 are a camera level with the robot's front, not "unset".
+    asked = Camera.from_request(robot_pb2.RenderRequest(width=320, height=200, yaw=0.0, pitch=0.0, distance=2.0))
+    assert asked == Camera(320, 200, 0.0, 0.0, 2.0)
+    assert isinstance(Camera(640.0, 480.0).width, int)
+
+
+@pytest.mark.timeout(20)
+@pytest.mark.parametrize("kw, match", [
+    ({"width": 8}, "render size 8x480: at least 16x16"),
+    ({"height": 2000}, "at most 1920x1080"),
+    ({"width": 100.5}, "whole pixels"),
+    ({"distance": 0.0}, "distance a positive length"),
+    ({"yaw": float("nan")}, "finite degrees"),
+])
+def test_a_camera_out_of_range_is_a_value_error(kw, match):
+    with pytest.raises(ValueError, match=match):
+        Camera(**kw)
+
+
+@pytest.mark.timeout(60)
+def test_the_palro_model_and_the_skeleton_need_no_emulator():
+    """A hardware adapter or the skeleton gets the humanoid from palro_svc.robot alone."""
+    code = ("import sys; from palro_svc.robot.palro import load_model; "
+            "from palro_svc.robot.skeleton import SkeletonBackend; "
+            "m = load_model('r7', backend='x'); b = SkeletonBackend(m); "
+            "print(m.robot_id, m.backend, m.n, b.read().position.shape[0], "
+            "sorted(k for k in sys.modules if k.split('.')[0] in ('pybullet', 'palro_sim')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=50, check=True)
+    assert out.stdout.strip().split(maxsplit=4) == ["r7", "x", "20", "20", "[]"]
 
 
 # -- speed ------------------------------------------------------------------------

@@ -70,7 +70,7 @@ def run_stage(session, robot: str, takes: list[str], primitive_names: list[str],
               cfg: ComposeStageConfig | None = None) -> dict:
     """Returns the facts for the report, with `sequence` the learned dance
     as 1-based primitive numbers (text)."""
-    from palro_svc.coordinator import figures
+    from palro_svc import figures
     from palro_svc.coordinator.client import CoordinatorClient
     from palro_svc.coordinator.qlearning import QConfig, learning_curve
     from palro_svc.trainer.client import start_training

@@ -22,7 +22,7 @@ def play_greedy(session, robot: str, task: str, teacher_ratio: float = 0.0, out:
     generator to its end while keeping the joint states. Returns the
     sequence, the duration, whether the robot stayed upright, the samples
     and (with `out`) the Figure 5 (b) PNG."""
-    from palro_svc.coordinator import figures
+    from palro_svc import figures
     from palro_svc.robot.client import RobotClient
 
     keys = RobotKeys(robot)

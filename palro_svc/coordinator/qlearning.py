@@ -209,6 +209,74 @@ def parse_target(text: str | Sequence, n_actions: int) -> list[int]:
 
 
 @dataclass
+class Step:
+    """One step chosen: where the trial is, and what it plays."""
+
+    position: int            # 0-based
+    state: int
+    action: int
+    explored: bool           # ε chose it: not the greedy action
+    q_before: list[float]    # the state's row of Q when it was chosen
+
+
+class TrialStepper:
+    """One trial, step by step: Step 3 (choose), then Step 5 (eq. (6)) once
+    the step is judged. Every learner runs this one: the offline curve and
+    the bench (`run_trial`), the coordinator service over the bus (judged
+    by rewards), Experiment II (one step per instruction).
+
+    A trial can start part way (`played`, `rewards`: a run resumed after a
+    restart goes on from its next step).
+    """
+
+    def __init__(self, table: QTable, design: StateDesign, cfg: QConfig, on_bad: str,
+                 played: Sequence[int] = (), rewards: Sequence[float] = ()):
+        if on_bad not in ON_BAD:
+            raise BadRequest(f"on-bad must be one of {', '.join(ON_BAD)}, not {on_bad!r}")
+        self.table, self.design, self.cfg, self.on_bad = table, design, cfg, on_bad
+        self.played, self.rewards = list(played), list(rewards)
+        # A resumed trial knows its earlier steps by their R; a step rewarded
+        # with R > 0 was good (Table 2's R for good is the greater one).
+        self._all_good = all(v > 0 for v in self.rewards)
+        self.over = False
+
+    def choose(self, rng: np.random.Generator) -> Step:
+        """Step 3 at the trial's next position."""
+        k = len(self.played)
+        s = self.design.state(k, self.played[-1] if self.played else None)
+        row = self.table.q[s]
+        a = select_action(row, self.cfg.epsilon, rng)
+        return Step(k, s, a, not is_greedy(row, a), row.tolist())
+
+    def judged(self, step: Step, good: bool | None) -> float:
+        """Step 5 for `step`: `good` True/False gives R (Table 2); None is no
+        judgement (nobody answered): no update, R 0, and the step counts as
+        not good. A bad step that ends the trial (on-bad restart) and the
+        last step are terminal. Returns the R recorded for the step; when
+        the trial ends, `table.trials` and `table.trial_success` are counted."""
+        ends = (good is not True and self.on_bad == "restart") or step.position + 1 == self.design.length
+        r = 0.0
+        if good is not None:
+            r = self.cfg.reward_good if good else self.cfg.reward_bad
+            s_next = None if ends else self.design.next_state(step.position, step.action)
+            q_update(self.table.q, step.state, step.action, r, s_next, self.cfg.alpha, self.cfg.gamma)
+            self.table.updates += 1
+        self.played.append(step.action)
+        self.rewards.append(r)
+        self._all_good = self._all_good and good is True
+        if ends:
+            self.over = True
+            self.table.trials += 1
+            self.table.trial_success.append(self.success)
+        return r
+
+    @property
+    def success(self) -> bool:
+        """Every step of the whole sequence played was good."""
+        return len(self.played) == self.design.length and self._all_good
+
+
+@dataclass
 class TrialLog:
     played: list[int]
     rewards: list[float]
@@ -220,30 +288,13 @@ def run_trial(table: QTable, design: StateDesign, cfg: QConfig, on_bad: str,
               judge: Callable[[int, int], bool], rng: np.random.Generator,
               target: Sequence[int] | None = None) -> TrialLog:
     """One trial with a judge that answers good/bad per step (the curve and
-    the bench; the service runs the same steps over the bus)."""
-    if on_bad not in ON_BAD:
-        raise BadRequest(f"on-bad must be one of {', '.join(ON_BAD)}, not {on_bad!r}")
-    played, rewards, ok = [], [], True
-    last: int | None = None
-    for k in range(design.length):
-        s = design.state(k, last)
-        a = select_action(table.q[s], cfg.epsilon, rng)
-        good = judge(k, a)
-        r = cfg.reward_good if good else cfg.reward_bad
-        stop = (not good) and on_bad == "restart"
-        s_next = None if stop else design.next_state(k, a)
-        q_update(table.q, s, a, r, s_next, cfg.alpha, cfg.gamma)
-        table.updates += 1
-        played.append(a)
-        rewards.append(r)
-        ok = ok and good
-        last = a
-        if stop:
-            break
-    table.trials += 1
-    table.trial_success.append(ok and len(played) == design.length)
+    the bench; the service runs the same stepper over the bus)."""
+    trial = TrialStepper(table, design, cfg, on_bad)
+    while not trial.over:
+        step = trial.choose(rng)
+        trial.judged(step, judge(step.position, step.action))
     greedy_ok = target is not None and greedy_sequence(table, design) == list(target)
-    return TrialLog(played, rewards, table.trial_success[-1], greedy_ok)
+    return TrialLog(trial.played, trial.rewards, trial.success, greedy_ok)
 
 
 def learning_curve(target: Sequence[int], n_actions: int, *, runs: int = 10, trials: int = 40,

@@ -36,7 +36,7 @@ import numpy as np
 from palro.v1 import common_pb2, coordinator_pb2, generator_pb2, trainer_pb2
 from palro_svc import bus
 from palro_svc.bus.keys import RobotKeys
-from palro_svc.coordinator.qlearning import QTable, StateDesign, greedy_sequence, is_greedy, q_update, select_action
+from palro_svc.coordinator.qlearning import QTable, StateDesign, TrialStepper, greedy_sequence
 from palro_svc.coordinator.table_store import TableStore, TaskParams, TaskRecord, check_task_name
 from palro_svc.errors import BadRequest, Busy, BusError, Conflict, PalroError
 from palro_svc.paths import data_dir
@@ -444,20 +444,17 @@ class CoordinatorService:
         """Play the current trial from its next step; None if stopped.
         Returns (success, steps that timed out)."""
         p, t, trial = rec.params, rec.table, rec.current_trial
+        stepper = TrialStepper(t, design, p.q, p.on_bad, rec.played, rec.rewards)
         timeouts = 0
         t0 = time.monotonic()
-        while len(rec.played) < p.length:
-            k = len(rec.played)
-            last = rec.played[-1] if rec.played else None
-            s = design.state(k, last)
-            q_before = t.q[s].tolist()
-            a = select_action(t.q[s], p.q.epsilon, rng)
-            name = t.actions[a]
+        while not stepper.over:
+            step = stepper.choose(rng)
+            k, name = step.position, t.actions[step.action]
             with self._cond:
                 self._active = _Active(rec.task, trial, k)
-            self._set(phase="playing", trial=trial, step=k, state=t.states[s], action=a, primitive=name,
-                      explored=not is_greedy(t.q[s], a), q=q_before, played=[t.actions[i] for i in rec.played],
-                      deadline_ns=0)
+            self._set(phase="playing", trial=trial, step=k, state=t.states[step.state], action=step.action,
+                      primitive=name, explored=step.explored, q=step.q_before,
+                      played=[t.actions[i] for i in stepper.played], deadline_ns=0)
             if not self._play(rec, name, run_stop):
                 with self._cond:
                     self._active = None
@@ -472,47 +469,34 @@ class CoordinatorService:
                     self._rewarded[(rec.task, trial, k)] = True
                 if len(self._rewarded) > 1000:
                     self._rewarded.pop(next(iter(self._rewarded)))
-                if reward is None and run_stop.is_set():
-                    self._active = None
-                    return None
                 self._active = None
+                if reward is None and run_stop.is_set():
+                    return None
             if reward is None:
                 timeouts += 1
                 with self._cond:
                     rec.counters["timeouts"] = rec.counters.get("timeouts", 0) + 1
-                good, r = False, (p.q.reward_bad if p.on_timeout == "bad" else 0.0)
-                update = p.on_timeout == "bad"
+                good = False if p.on_timeout == "bad" else None
             else:
                 good = reward.value > 0
-                r, update = (p.q.reward_good if good else p.q.reward_bad), True
-            ends_trial = (not good and p.on_bad == "restart") or k + 1 == p.length
-            if update:
-                # Step 5, eq. (6); a bad step that ends the trial is terminal.
-                s_next = None if ends_trial else design.next_state(k, a)
-                q_update(t.q, s, a, r, s_next, p.q.alpha, p.q.gamma)
-                t.updates += 1
-            rec.played.append(a)
-            rec.rewards.append(r if reward is not None else 0.0)
-            success = None
-            if ends_trial:
-                success = len(rec.played) == p.length and all(v > 0 for v in rec.rewards)
-                t.trials += 1
-                t.trial_success.append(success)
-                played, rewards = list(rec.played), list(rec.rewards)
+            r = stepper.judged(step, good)  # Step 5, eq. (6)
+            rec.played, rec.rewards = stepper.played, stepper.rewards
+            if stepper.over:
+                success, played, rewards = stepper.success, list(stepper.played), list(stepper.rewards)
                 rec.current_trial, rec.played, rec.rewards = 0, [], []
             rec.rng_state = rng.bit_generator.state
             rec.updated_ns = time.time_ns()
             with self._cond:
                 # Counted and saved under the lock: no status can show the
                 # reward applied before it is on disk.
-                if update:
+                if good is not None:
                     rec.counters["applied"] = rec.counters.get("applied", 0) + 1
                 self.store.save(rec)
-                if success is not None:
+                if stepper.over:
                     self._streak = self._streak + 1 if success else 0
-            self._set(phase="waiting" if success is None else "playing", last_reward=r, q=t.q[s].tolist(),
-                      deadline_ns=0)
-            if success is not None:
+            self._set(phase="playing" if stepper.over else "waiting", last_reward=r,
+                      q=t.q[step.state].tolist(), deadline_ns=0)
+            if stepper.over:
                 self._trial_pub.put(coordinator_pb2.TrialResult(
                     task=rec.task, model_id=rec.model_id, trial=trial, played=[t.actions[i] for i in played],
                     rewards=rewards, success=success, restarted=len(played) < p.length,

@@ -10,25 +10,13 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from palro_svc.figures import pyplot, save as _save
+from palro_svc.jobs.evaluation import evaluate
+from palro_svc.trainer.models import LoadedModel
 
-from palro_svc.jobs.evaluation import evaluate  # noqa: E402
-from palro_svc.trainer.models import LoadedModel  # noqa: E402
-from palro_svc.store_io import atomic_write_bytes  # noqa: E402
-
-
-def _save(fig, path: Path) -> Path:
-    import io
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
-    return path
+plt = pyplot()
 
 
 def _slug(name: str) -> str:

@@ -156,15 +156,13 @@ def write_mcap(path: Path, take: recorder_pb2.Take, topic: str | None = None) ->
     atomic_write_bytes(_check_folder(path), take_file.encode_take(take.meta, raw))
 
 
-def plot_png(take, path: Path, joints: Sequence[str] | None = None, step_s: float = 0.1,
-             min_range: float = 0.02) -> list[str]:
+def plot_png(take, path: Path, joints: Sequence[str] | None = None, step_s: float = 0.1) -> list[str]:
     """Joint angles over time, one line per joint, like Figure 4 (c)-(f) of the
-    paper. By default only the joints that move (range over `min_range` rad).
+    paper. By default only the joints that move (figures.drawn_joints).
     `take` is a recorder.client.Take. Returns the joints drawn."""
-    import matplotlib
+    from palro_svc import figures
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = figures.pyplot()
 
     names = list(take.joint_names)
     if joints:
@@ -173,7 +171,8 @@ def plot_png(take, path: Path, joints: Sequence[str] | None = None, step_s: floa
             raise BadRequest(f"unknown joint(s) {', '.join(unknown)}; joints are: {', '.join(names)}")
         shown = list(joints)
     else:
-        shown = [n for j, n in enumerate(names) if np.ptp(take.positions[:, j]) > min_range] or names
+        moving = figures.drawn_joints(take.positions)
+        shown = [n for j, n in enumerate(names) if moving[j]] or names
     t = take.times
     fig, ax = plt.subplots(figsize=(8, 4.5), dpi=110)
     for name in shown:
@@ -189,8 +188,5 @@ def plot_png(take, path: Path, joints: Sequence[str] | None = None, step_s: floa
         sec.set_xlabel(f"step ({step_s:g} s/step)")
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
+    figures.save(fig, path, tight=False)
     return shown

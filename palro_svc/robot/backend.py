@@ -12,6 +12,10 @@ Everything an adapter must or may provide is declared here:
 - optional methods, whose default raises `Unsupported`: `render_png`,
   `set_guide`; and `close`, whose default does nothing. The node asks
   `supports(name)` before offering an optional capability on the bus.
+
+`palro sim --backend NAME` finds backends by name in the `palro.backends`
+entry point group (`palro_svc.robot.registry`): each names a callable that
+takes the `BackendOptions` below and returns a `RobotBackend`.
 """
 
 from __future__ import annotations
@@ -31,6 +35,23 @@ class Measured:
     velocity: np.ndarray  # (N,) rad/s
     effort: np.ndarray    # (N,) N·m
     torso_tilt: float     # rad from vertical; nan when the robot has no IMU
+
+
+@dataclass(frozen=True)
+class BackendOptions:
+    """What `palro sim` tells the backend it opens; each backend takes what
+    applies to it (hardware ignores `gui`, the skeleton `fixed_base`)."""
+
+    robot_id: str
+    # The name the backend is registered under, for RobotModel.backend.
+    backend: str
+    # The physics rate of an emulator, or the control rate of an adapter, Hz.
+    rate_hz: float = 240.0
+    # Emulators: the torso pinned in the air, and a window to watch.
+    fixed_base: bool = False
+    gui: bool = False
+    # Joints made compliant in teach mode (None: the backend's default).
+    teach_joints: tuple[str, ...] | None = None
 
 
 class RenderUnsupported(Unsupported):

@@ -29,8 +29,9 @@ from typing import Sequence
 
 import numpy as np
 
-from palro_svc.robot.backend import Measured, RobotBackend
+from palro_svc.robot.backend import BackendOptions, Measured, RobotBackend
 from palro_svc.robot.model import RobotModel
+from palro_svc.robot.palro import load_model
 
 # Servo lag: a joint closes its position error with this time constant, the
 # order of a hobby servo's (~0.05 s). The node's SafetyFilter already bounds
@@ -46,11 +47,18 @@ GUIDE_TIME_CONSTANT_S = 0.1
 
 class SkeletonBackend(RobotBackend):
     """Ideal position servos. `model` defaults to the PALRO-class humanoid
-    (`palro_sim.humanoid.load_model`, which needs no PyBullet)."""
+    (`palro_svc.robot.palro.load_model`)."""
 
     # HARDWARE: False. A real robot's time passes by itself; the node then
     # paces its control loop against the wall clock at NodeConfig.control_hz.
     simulated = True
+
+    @classmethod
+    def from_options(cls, options: BackendOptions) -> "SkeletonBackend":
+        """`palro sim --backend skeleton`: how the registry (the `palro.backends`
+        entry point in pyproject.toml) opens this backend. HARDWARE: open the
+        servo bus here; `options.rate_hz` is the control rate."""
+        return cls(load_model(options.robot_id, backend=options.backend), control_hz=options.rate_hz)
 
     def __init__(
         self,
@@ -61,8 +69,6 @@ class SkeletonBackend(RobotBackend):
         servo_time_constant_s: float = SERVO_TIME_CONSTANT_S,
     ):
         if model is None:
-            from palro_sim.humanoid import load_model
-
             model = load_model()
         if not control_hz > 0 or not servo_time_constant_s > 0:
             raise ValueError("control_hz and servo_time_constant_s must be > 0")

@@ -1,4 +1,10 @@
-"""Figure 5 of the paper and the Q table, as PNGs (matplotlib, Agg)."""
+"""Every figure palro draws, as PNG files (matplotlib, Agg, headless).
+
+One place for how a figure is saved (atomically: a crash never leaves half
+a PNG), for which joints a plot draws, and for the paper's Figure 5 (a)
+learning curve, the Q table and Figure 5 (b) joint angles. Pure: arrays in,
+files out; the jobs, the CLI and the bench call it.
+"""
 
 from __future__ import annotations
 
@@ -10,7 +16,14 @@ import numpy as np
 from palro_svc.store_io import atomic_replace
 
 
-def _plt():
+# A plot draws a joint whose angle spans more than this (rad): twenty flat
+# lines hide the three that move. (Fidelity has its own, relative rule:
+# it measures, this only chooses lines.)
+DRAWN_RANGE_RAD = 0.02
+
+
+def pyplot():
+    """matplotlib.pyplot on the Agg backend (no display needed)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -19,18 +32,28 @@ def _plt():
     return plt
 
 
-def _save(fig, path: Path) -> Path:
+def save(fig, path: Path, tight: bool = True) -> Path:
+    """Write `fig` as a PNG at `path`, atomically, and close it."""
     path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_replace(path, suffix=".png") as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    _plt().close(fig)
+        fig.savefig(tmp, dpi=110, format="png", bbox_inches="tight" if tight else None)
+    pyplot().close(fig)
     return path
+
+
+def drawn_joints(positions: np.ndarray, min_range: float = DRAWN_RANGE_RAD) -> np.ndarray:
+    """Columns of `positions` (T, J) worth a line: those that move."""
+    positions = np.asarray(positions, float)
+    if positions.size == 0:
+        return np.zeros(positions.shape[1] if positions.ndim == 2 else 0, dtype=bool)
+    return np.ptp(positions, axis=0) > min_range
 
 
 def learning_curve_png(path: Path, curves: Sequence[tuple[str, Sequence[float]]], title: str,
                        paper_trial: int | None = 12) -> Path:
     """Figure 5 (a): success rate against trial. `curves`: (label, rate per trial)."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.4, 3.8))
     for label, rate in curves:
         x = np.arange(1, len(rate) + 1)
@@ -44,13 +67,13 @@ def learning_curve_png(path: Path, curves: Sequence[tuple[str, Sequence[float]]]
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="lower right")
     fig.tight_layout()
-    return _save(fig, path)
+    return save(fig, path)
 
 
 def q_heatmap_png(path: Path, q: np.ndarray, states: Sequence[str], actions: Sequence[str], title: str,
                   greedy_cells: Sequence[tuple[int, int]] = ()) -> Path:
     """Q(s, a) as a heat map; the greedy path's cells are outlined."""
-    plt = _plt()
+    plt = pyplot()
     q = np.asarray(q, float)
     h = max(2.5, 0.28 * len(states) + 1.2)
     fig, ax = plt.subplots(figsize=(2.0 + 1.1 * len(actions), h))
@@ -67,16 +90,20 @@ def q_heatmap_png(path: Path, q: np.ndarray, states: Sequence[str], actions: Seq
     ax.set_title(title, fontsize=9)
     fig.colorbar(im, ax=ax, fraction=0.05)
     fig.tight_layout()
-    return _save(fig, path)
+    return save(fig, path)
 
 
 def joint_angles_png(path: Path, times_s: np.ndarray, positions: np.ndarray, names: Sequence[str], title: str,
-                     boundaries: Sequence[tuple[float, str]] = ()) -> Path:
-    """Figure 5 (b): the 20 joint angles of the dance as performed."""
-    plt = _plt()
+                     boundaries: Sequence[tuple[float, str]] = (), moving_only: bool = False) -> Path:
+    """Figure 5 (b): the joint angles of a dance as performed (all 20, or
+    with `moving_only` those that move), primitive boundaries dotted."""
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(8.0, 4.2))
     cmap = plt.get_cmap("tab20")
+    shown = drawn_joints(positions) if moving_only else np.ones(len(names), dtype=bool)
     for j, name in enumerate(names):
+        if not shown[j]:
+            continue
         ax.plot(times_s, positions[:, j], lw=0.9, color=cmap(j % 20), label=name)
     for t, label in boundaries:
         ax.axvline(t, color="grey", ls=":", lw=0.8)
@@ -86,4 +113,4 @@ def joint_angles_png(path: Path, times_s: np.ndarray, positions: np.ndarray, nam
     ax.set_title(title, fontsize=10)
     ax.legend(fontsize=5, ncol=4, loc="lower left")
     fig.tight_layout()
-    return _save(fig, path)
+    return save(fig, path)
