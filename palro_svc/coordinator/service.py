@@ -35,7 +35,6 @@ import numpy as np
 
 from palro.v1 import common_pb2, coordinator_pb2, generator_pb2, trainer_pb2
 from palro_svc import bus
-from palro_svc.bus.keys import RobotKeys
 from palro_svc.coordinator.qlearning import QTable, StateDesign, TrialStepper, greedy_sequence
 from palro_svc.coordinator.table_store import TableStore, TaskParams, TaskRecord, check_task_name
 from palro_svc.errors import BadRequest, Busy, BusError, Conflict, PalroError
@@ -77,12 +76,12 @@ def _counters_msg(c: dict) -> coordinator_pb2.RewardCounters:
 
 
 class CoordinatorService:
-    def __init__(self, session, robot: str, config: CoordinatorConfig):
-        self.session = session
+    def __init__(self, ctx: bus.ServiceContext, config: CoordinatorConfig):
+        self.session = ctx.session
         self.config = config
-        self.keys = RobotKeys(robot)
-        self.store = TableStore(data_dir(config.data_dir) / robot / "coordinator")
-        self.refusals = bus.Refusals(log)
+        self.keys = ctx.keys
+        self.store = TableStore(data_dir(config.data_dir) / ctx.robot / "coordinator")
+        self.refusals = ctx.refusals
         self._cond = threading.Condition()
         self._active: _Active | None = None
         self._rewarded: dict[tuple[str, int, int], bool] = {}  # recent steps already answered
@@ -98,10 +97,8 @@ class CoordinatorService:
         self._resuming: str | None = None  # the task a restart is about to resume
         self._streak = 0
         self._last_ignored_pub = 0.0
-        self._status_pub = bus.publisher(session, self.keys.coordinator("step"), coordinator_pb2.StepStatus,
-                                         bus.EVENT)
-        self._trial_pub = bus.publisher(session, self.keys.coordinator("trial"), coordinator_pb2.TrialResult,
-                                        bus.EVENT)
+        self._status_pub = ctx.publisher(self.keys.coordinator("step"), coordinator_pb2.StepStatus, bus.EVENT)
+        self._trial_pub = ctx.publisher(self.keys.coordinator("trial"), coordinator_pb2.TrialResult, bus.EVENT)
 
     # -- rewards (zenoh's thread: short) -------------------------------------
     def on_reward(self, msg: coordinator_pb2.Reward) -> None:
@@ -522,38 +519,26 @@ class CoordinatorService:
         return True
 
 
+def setup(ctx: bus.ServiceContext, config: CoordinatorConfig) -> None:
+    svc = CoordinatorService(ctx, config)
+    k = ctx.keys
+    # Read before anything is served: a `learn` while the resume waits is refused.
+    pending = svc.pending_resume()
+    ctx.subscribe(k.reward, coordinator_pb2.Reward, svc.on_reward)
+    ctx.serve(k.coordinator("learn"), coordinator_pb2.LearnRequest, svc.handle_learn, worker=True)
+    ctx.serve(k.coordinator("stop"), coordinator_pb2.ComposeStopRequest, svc.handle_stop, worker=True)
+    ctx.serve(k.coordinator("play"), coordinator_pb2.ComposePlayRequest, svc.handle_play, worker=True)
+    ctx.serve(k.coordinator("state"), common_pb2.Empty, svc.handle_state)
+    ctx.serve(k.coordinator("show"), coordinator_pb2.TaskRef, svc.handle_show)
+    ctx.serve(k.coordinator("tasks"), common_pb2.Empty, svc.handle_tasks)
+    # On the way out, before the queries close: the run ends, active.json
+    # kept so that the next start resumes it.
+    ctx.on_close(svc.stop_all)
+    ctx.thread(svc.run_status, ctx.stop, name="status")
+    if pending is not None:
+        ctx.thread(svc.resume, pending, ctx.stop, name="resume", join_s=5.0)
+    log.info("tables in %s", svc.store.root)
+
+
 def run(bus_config: bus.BusConfig, config: CoordinatorConfig, stop: threading.Event) -> None:
-    with bus.open_session(bus_config) as session:
-        svc = CoordinatorService(session, bus_config.robot, config)
-        k, r = svc.keys, svc.refusals
-        pending = svc.pending_resume()
-        sub = bus.subscribe(session, k.reward, coordinator_pb2.Reward, svc.on_reward, r)
-        served = [
-            bus.serve(session, k.coordinator("learn"), coordinator_pb2.LearnRequest, svc.handle_learn, r,
-                      worker=True),
-            bus.serve(session, k.coordinator("stop"), coordinator_pb2.ComposeStopRequest, svc.handle_stop, r,
-                      worker=True),
-            bus.serve(session, k.coordinator("play"), coordinator_pb2.ComposePlayRequest, svc.handle_play, r,
-                      worker=True),
-            bus.serve(session, k.coordinator("state"), common_pb2.Empty, svc.handle_state, r),
-            bus.serve(session, k.coordinator("show"), coordinator_pb2.TaskRef, svc.handle_show, r),
-            bus.serve(session, k.coordinator("tasks"), common_pb2.Empty, svc.handle_tasks, r),
-        ]
-        token = bus.declare_alive(session, k.alive("coordinator"))
-        log.info("coordinator up for robot %s, tables in %s", k.robot, svc.store.root)
-        status = threading.Thread(target=svc.run_status, args=(stop,), name="status", daemon=True)
-        status.start()
-        resume = threading.Thread(target=svc.resume, args=(pending, stop), name="resume", daemon=True)
-        if pending is not None:
-            resume.start()
-        try:
-            stop.wait()
-        finally:
-            if resume.is_alive():
-                resume.join(5)
-            svc.stop_all()
-            token.undeclare()
-            for s in served:
-                s.undeclare()
-            sub.undeclare()
-            log.info("coordinator stopping")
+    bus.run_service("coordinator", bus_config, lambda ctx: setup(ctx, config), stop)

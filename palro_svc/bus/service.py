@@ -1,0 +1,170 @@
+"""One way to be a service: say what it is, the runner does the rest.
+
+A service is one entry of `SERVICES` (its name, whether it is one per robot,
+whether `palro up` starts it) and a `setup(ctx)` that declares, through the
+context, what it serves, subscribes to and publishes, and starts its own
+threads. `run_service` then:
+
+1. opens the session;
+2. runs `setup`, each declaration checked against the service's role in the
+   secure profile (bus/secure.ROLES), so the access control list and the
+   code cannot drift apart: a key the role does not allow fails at start;
+3. declares the liveliness token last, so "alive" means "answers";
+4. runs the body `setup` returned (or waits for stop);
+5. closes in reverse order however the body ends: the token first (nobody
+   is sent to a service that is going), then the declarations, then the
+   threads are joined (contextlib.ExitStack, as zenoh-python's examples
+   nest their `with` blocks).
+
+From the same entry come the liveliness name, the role, `palro up`'s and
+the demo's service lists, `palro health`'s default list and the hint in
+`bus.call`'s "is `palro X` running?".
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import threading
+from dataclasses import dataclass
+from typing import Callable
+
+import zenoh
+
+from palro_svc.bus import codec, pubsub, query, session as sessionmod
+from palro_svc.bus.keys import ROOT, RobotKeys, alive_global
+
+log = logging.getLogger("palro.service")
+
+
+@dataclass(frozen=True)
+class ServiceSpec:
+    name: str            # its role in the secure profile and its liveliness name
+    summary: str
+    robot_bound: bool    # one per robot (palro/<robot>/alive/NAME) or bus-wide (palro/alive/NAME)
+    command: str = ""    # `palro COMMAND` starts it (default: the name)
+    in_stack: bool = False  # `palro up` and `palro demo` start it
+
+    @property
+    def cli(self) -> str:
+        return self.command or self.name
+
+    def alive_key(self, robot: str) -> str:
+        return RobotKeys(robot).alive(self.name) if self.robot_bound else alive_global(self.name)
+
+
+# Every service, in the order a stack starts them (the router comes first
+# and is not a service of the bus: it is the bus).
+SERVICES: dict[str, ServiceSpec] = {s.name: s for s in (
+    ServiceSpec("sim", "the robot: the emulator or a hardware adapter", True, in_stack=True),
+    ServiceSpec("recorder", "records joint states into takes, serves the take store", True, in_stack=True),
+    ServiceSpec("trainer", "trains RNNPB models from takes, serves the model store", False, in_stack=True),
+    ServiceSpec("generator", "plays primitives: the joint-target stream", True, in_stack=True),
+    ServiceSpec("coordinator", "Q-learning over primitives from good/bad", True, in_stack=True),
+    ServiceSpec("listener", "the voice listener: spoken rewards and instructions", True, command="listen"),
+    ServiceSpec("instructor", "the simulated instructor: watches the robot, sends good/bad", True),
+)}
+
+
+def stack_services() -> list[str]:
+    """The services `palro up` and `palro demo` start, in order."""
+    return [s.name for s in SERVICES.values() if s.in_stack]
+
+
+def running_hint(service: str) -> str:
+    """How a person starts `service`, for "nobody answers" messages."""
+    spec = SERVICES.get(service)
+    return f"is `palro {spec.cli if spec else service}` running?"
+
+
+def _allowed(patterns: tuple[str, ...], robot: str) -> list[zenoh.KeyExpr]:
+    return [zenoh.KeyExpr(f"{ROOT}/{p.replace('{r}', robot)}") for p in patterns]
+
+
+class ServiceContext:
+    """What a service's setup declares things through. Everything declared
+    here is closed by the runner, in reverse order."""
+
+    def __init__(self, spec: ServiceSpec, session: zenoh.Session, robot: str, stop: threading.Event,
+                 exits: contextlib.ExitStack, refusals: codec.Refusals):
+        from palro_svc.bus import secure
+
+        self.spec, self.session, self.robot, self.stop = spec, session, robot, stop
+        self.keys = RobotKeys(robot)
+        self.refusals = refusals
+        self._exits = exits
+        self._role = secure.ROLES.get(spec.name)
+        self._threads: list[threading.Thread] = []
+
+    def _check(self, kind: str, key: str) -> None:
+        """A key the role may not use would be dropped by the router in the
+        secure profile: refuse it here, in every profile, at start."""
+        if self._role is None or self._role.everything:
+            return
+        ke = zenoh.KeyExpr(key)
+        if not any(a.includes(ke) for a in _allowed(getattr(self._role, kind), self.robot)):
+            raise RuntimeError(f"service {self.spec.name!r} declares {kind} on {key}, which its role in "
+                               f"palro_svc/bus/secure.py does not allow")
+
+    def serve(self, key: str, request_type, handler, worker: bool = False) -> query.Served:
+        self._check("serve", key)
+        served = query.serve(self.session, key, request_type, handler, self.refusals, worker)
+        self._exits.callback(served.undeclare)
+        return served
+
+    def subscribe(self, key: str, msg_type, callback):
+        self._check("subscribe", key)
+        sub = pubsub.subscribe(self.session, key, msg_type, callback, self.refusals)
+        self._exits.callback(sub.undeclare)
+        return sub
+
+    def publisher(self, key: str, msg_type, qos: codec.QoS) -> pubsub.TypedPublisher:
+        self._check("publish", key)
+        pub = pubsub.publisher(self.session, key, msg_type, qos)
+        self._exits.callback(pub.undeclare)
+        return pub
+
+    def watch_alive(self, pattern: str, on_change):
+        sub = sessionmod.watch_alive(self.session, pattern, on_change)
+        self._exits.callback(sub.undeclare)
+        return sub
+
+    def thread(self, target: Callable, *args, name: str, join_s: float = 10.0) -> threading.Thread:
+        """A daemon thread started now and joined on the way out (after stop
+        is set and the declarations are closed)."""
+        t = threading.Thread(target=target, args=args, name=name, daemon=True)
+        t.start()
+        self._threads.append(t)
+        self._exits.callback(t.join, join_s)
+        return t
+
+    def on_close(self, fn: Callable[[], object]) -> None:
+        """Run `fn` on the way out, before what was declared before it closes."""
+        self._exits.callback(fn)
+
+
+Body = Callable[[threading.Event], None]
+
+
+def run_service(name: str, bus_config: sessionmod.BusConfig, setup: Callable[[ServiceContext], Body | None],
+                stop: threading.Event) -> None:
+    """Run service `name` (an entry of SERVICES) until `stop` is set."""
+    spec = SERVICES[name]
+    svc_log = logging.getLogger(f"palro.{name}")
+    refusals = codec.Refusals(svc_log)
+    with sessionmod.open_session(bus_config) as session, contextlib.ExitStack() as exits:
+        try:
+            ctx = ServiceContext(spec, session, bus_config.robot, stop, exits, refusals)
+            body = setup(ctx)
+            token = sessionmod.declare_alive(session, spec.alive_key(bus_config.robot))
+            exits.callback(token.undeclare)
+            svc_log.info("%s up%s", name, f" for robot {bus_config.robot}" if spec.robot_bound else "")
+            if body is not None:
+                body(stop)
+            else:
+                stop.wait()
+        finally:
+            # Before the ExitStack unwinds, whichever way we got here (a
+            # failed setup too): the service's threads see it and end.
+            stop.set()
+            svc_log.info("%s stopping (%d refused messages)", name, refusals.total)
