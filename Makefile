@@ -7,7 +7,7 @@ PIP     = $(PY) -m pip
 TORCH_SPEC ?= torch==2.13.0
 DEMO_OUT ?= demo-report
 
-.PHONY: venv install test compose-test demo bench proto clean
+.PHONY: venv install test test-fast compose-test demo bench proto clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -20,6 +20,12 @@ venv install: $(VENV)/.installed
 
 test: $(VENV)/.installed
 	$(PY) -m pytest -q
+
+# The loop while changing code: every package, without the slow, process-level,
+# network-namespace and Docker tests (markers in pyproject.toml; the files they
+# cover are marked in tests/conftest.py). `make test` stays the whole suite.
+test-fast: $(VENV)/.installed
+	$(PY) -m pytest -q -m "not slow and not process and not netns and not docker"
 
 # The stack in Docker for real: builds the image (on a local stand-in base when
 # no registry is reachable: docker/build-base.sh, as root), brings it up with

@@ -10,6 +10,7 @@
 #   docker-compose -f docker-compose.yml -f docker/compose.host.yml up -d
 #                                             # host networking (a robot's host)
 #   docker-compose --profile voice up -d      # also the listener, with the host's /dev/snd
+#   docker-compose --profile view up -d       # also the live 3D view (`palro view`), port 9090
 #
 # Environment: PALRO_ROBOT (r1), PALRO_REPORTS (./compose-report),
 # PALRO_BASE / PALRO_TORCH_INDEX (build arguments, see the Dockerfile),
@@ -111,6 +112,24 @@ services:
     healthcheck:
       <<: *health
       test: ["CMD", "python", "-m", "palro_cli.health_cmds", "-q", "listener"]
+
+  # The live 3D view in a browser (`palro view`, docs/view.md): open the
+  # address in its log (`docker-compose logs viewer`); PALRO_VIEW_HOST is the
+  # name other machines reach this host by. A profile, like the listener:
+  #   docker-compose --profile view up -d
+  viewer:
+    <<: *palro
+    profiles: ["view"]
+    command: ["view"]
+    environment:
+      <<: *env
+      PALRO_VIEW_HOST: ${PALRO_VIEW_HOST:-localhost}
+    ports:
+      - "${PALRO_VIEW_PORT:-9090}:9090"
+      - "${PALRO_VIEW_GRPC_PORT:-9876}:9876"
+    healthcheck:
+      <<: *health
+      test: ["CMD", "python", "-m", "palro_cli.health_cmds", "-q", "viewer"]
 
   # One-off commands against the stack (not started by `up`):
   #   docker-compose run --rm cli demo        (report in $PALRO_REPORTS/demo)

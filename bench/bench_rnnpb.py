@@ -1,5 +1,5 @@
 """RNNPB bench: fidelity first. For the default cell (GRU) and the paper-faithful Elman
-network: training time and fidelity per primitive at r = 0 and r = 0.3 (jobs/fidelity.py) on
+network: training time and fidelity per primitive at r = 0 and r = 0.3 (rnnpb/fidelity.py) on
 Experiment I and on motion-suite subsets the recipe was not tuned on (bench/motion_suite.py
 TEST6, TEST10); speed per iteration against batched-autograd references; recognition on the
 suite's variants and unknowns with latency. Writes bench/results/rnnpb.json and .md.
@@ -118,37 +118,43 @@ def bench_speed(names, takes, iters=25):
 
 
 # ---------------------------------------------------------------- (2) GRU speed
-def bench_gru_speed(names, takes, iters=20):
-    """Hand-written GRU BPTT (rnnpb/gru.py) against the batched autograd loop of the same
-    network (GRUPB.forward + backward), same data, same weights, one iteration each."""
+def bench_gru_speed(names, takes, iters=20, rounds=5, overrides=None):
+    """Hand-written GRU BPTT (rnnpb/gru.py, with the workspace a Trainer keeps) against the
+    batched autograd loop of the same network (GRUPB.forward + backward), same data, same
+    weights, in interleaved rounds (the machine is shared: a load change hits both alike);
+    the median round of each is reported."""
     from palro_svc.rnnpb import gru
 
-    cfg = config_from_preset("exp1")
+    cfg = config_from_preset("exp1", **(overrides or {}))
     tr = Trainer(cfg, takes, names)
     m, X, wmask, u = tr.model, tr.X, tr.wmask, tr.u
     nz = torch.randn(X[:, :-1].shape, dtype=X.dtype) * cfg.gru_noise
-    out = {}
-    for label in ("autograd", "hand"):
-        t0 = time.process_time()
-        for _ in range(iters):
-            m.zero_grad()
-            u.grad = None
-            if label == "hand":
-                gru.bptt(m, X, wmask, u, 0.0, nz)
-            else:
-                e = m(X, m.pb_output(u), 0.0, nz) - X[:, 1:]
-                (0.5 * (e * e * wmask.transpose(0, 1)).sum()).backward()
-        out[label] = 1e3 * (time.process_time() - t0) / iters
+    ws = gru.Workspace()
+    out = {"autograd": [], "hand": []}
+    per = max(1, iters // rounds)
+    for _ in range(rounds):
+        for label in out:
+            t0 = time.process_time()
+            for _ in range(per):
+                m.zero_grad()
+                u.grad = None
+                if label == "hand":
+                    gru.bptt(m, X, wmask, u, 0.0, nz, ws=ws)
+                else:
+                    e = m(X, m.pb_output(u), 0.0, nz) - X[:, 1:]
+                    (0.5 * (e * e * wmask.transpose(0, 1)).sum()).backward()
+            out[label].append(1e3 * (time.process_time() - t0) / per)
+    a, h = float(np.median(out["autograd"])), float(np.median(out["hand"]))
     S = X.shape[1] - 1
-    return {"iterations": iters, "steps": S, "K": X.shape[0], "autograd_ms_per_iter": out["autograd"],
-            "hand_ms_per_iter": out["hand"], "speedup": out["autograd"] / out["hand"],
-            "ops_per_step": {"forward": 7, "backward": 2},
+    return {"iterations": per * rounds, "rounds": rounds, "steps": S, "K": X.shape[0], "autograd_ms_per_iter": a,
+            "hand_ms_per_iter": h, "speedup": a / h, "rounds_ms": out,
+            "ops_per_step": {"forward": 5, "backward": 2},
             "note": "CPU time of this process (the machine is shared); both closed loop (r = 0)"}
 
 
 # ---------------------------------------------------------------- (3) fidelity
 def fidelity_rows(tm_model, pb, names, takes, sc):
-    from palro_svc.jobs.fidelity import fidelity
+    from palro_svc.rnnpb.fidelity import fidelity
 
     rows = []
     for k, (n, d) in enumerate(zip(names, takes)):

@@ -212,6 +212,130 @@ UNKNOWN: dict[str, tuple[float, Callable]] = {
 }
 
 
+# -- generated gestures: as many as a scaling bench needs, with disjoint DEV and TEST draws --
+UPPER_BODY = ("head_pan", "head_tilt", "l_shoulder_pitch", "l_shoulder_roll", "l_elbow", "r_shoulder_pitch",
+              "r_shoulder_roll", "r_elbow")
+_ARMS = {"l": ("l_shoulder_pitch", "l_shoulder_roll", "l_elbow"), "r": ("r_shoulder_pitch", "r_shoulder_roll", "r_elbow")}
+_SPLIT_SEED = {"dev": 1000, "test": 2000}  # DEV and TEST are different draws: nothing tuned on DEV is reported
+FAMILIES = ("osc", "wave", "pair", "reach", "legs")
+
+
+def _room(use: float = 0.7) -> np.ndarray:
+    """Per joint, how far the pose may go from home either way and stay inside `use` of the range."""
+    lo = LOWER + (1 - use) / 2 * (UPPER - LOWER)
+    hi = UPPER - (1 - use) / 2 * (UPPER - LOWER)
+    return np.minimum(HOME_POSE - lo, hi - HOME_POSE)
+
+
+def _random_gesture(rng: np.random.Generator, family: str) -> tuple[str, tuple[float, Callable]]:
+    """(description, (duration s, f(t) -> {joint: offset})) of one gesture of a family, drawn from rng.
+    The kinds of the hand-made suite: one joint oscillating, an arm raised with a joint waving,
+    two joints in or out of phase, a reach that holds, a leg sway or bounce."""
+    room = _room()
+    dur = float(rng.choice([5.0, 6.0, 7.0]))
+    if family == "osc":
+        j = str(rng.choice(UPPER_BODY))
+        a, f, ph = rng.uniform(0.4, 0.8) * room[J[j]], rng.uniform(0.5, 1.3), rng.uniform(0, 2 * np.pi)
+        return f"{j} {f:.2f} Hz", (dur, lambda t: {j: a * _window(t, 0.3, dur - 0.3) * _sin(t, f, ph)})
+    if family == "wave":
+        side = str(rng.choice(["l", "r"]))
+        sp, sr, el = _ARMS[side]
+        lift = -rng.uniform(0.6, 2.2)
+        wj = str(rng.choice([sr, el]))
+        a, f = rng.uniform(0.3, 0.45), rng.uniform(0.6, 1.2)
+
+        def wave(t):
+            up = _window(t, 0.0, dur, 1.2)
+            d = {sp: lift * up, sr: 0.3 * up, el: 0.4 * up}
+            d[wj] = d[wj] + a * _window(t, 1.2, dur - 1.2) * _sin(t - 1.2, f)
+            return d
+        return f"{side} arm up, {wj} {f:.2f} Hz", (dur, wave)
+    if family == "pair":
+        j1, j2 = (str(x) for x in rng.choice(UPPER_BODY, 2, replace=False))
+        a1, a2 = (rng.uniform(0.4, 0.8) * room[J[j]] for j in (j1, j2))
+        f, lag = rng.uniform(0.4, 0.9), float(rng.choice([0.0, np.pi / 2, np.pi]))
+        return f"{j1}+{j2} {f:.2f} Hz lag {lag:.2f}", (dur, lambda t: {
+            j1: a1 * _window(t, 0.0, dur, 1.0) * _sin(t, f), j2: a2 * _window(t, 0.0, dur, 1.0) * _sin(t, f, -lag)})
+    if family == "reach":
+        js = [str(x) for x in rng.choice(UPPER_BODY, int(rng.integers(2, 4)), replace=False)]
+        off = {j: float(rng.choice([-1, 1])) * rng.uniform(0.5, 0.9) * room[J[j]] for j in js}
+        t1, back = rng.uniform(1.2, 2.2), bool(rng.integers(0, 2))
+
+        def reach(t):
+            e = _ease(t, 0.3, t1) * ((1 - _ease(t, dur - 1.8, dur - 0.3)) if back else 1.0)
+            return {j: o * e for j, o in off.items()}
+        return f"reach {'+'.join(js)}{' and back' if back else ' and hold'}", (dur, reach)
+    if family == "legs":
+        f, kind = rng.uniform(0.4, 1.0), str(rng.choice(["sway", "bounce"]))
+        arm = rng.uniform(0.3, 0.8)
+        if kind == "sway":
+            a = rng.uniform(0.08, 0.14)
+
+            def legs(t):
+                s_ = a * _window(t, 0.0, dur, 1.0) * _sin(t, f)
+                return {"l_hip_roll": -s_, "r_hip_roll": s_, "l_ankle_roll": s_, "r_ankle_roll": -s_,
+                        "l_shoulder_roll": arm * s_ * 3, "r_shoulder_roll": -arm * s_ * 3}
+        else:
+            a = rng.uniform(0.06, 0.12)
+
+            def legs(t):
+                s_ = a * _window(t, 0.0, dur, 1.0) * (1 - np.cos(2 * np.pi * f * t)) / 2
+                return {"l_hip_pitch": -s_, "r_hip_pitch": -s_, "l_knee": 2 * s_, "r_knee": 2 * s_,
+                        "l_ankle_pitch": -s_, "r_ankle_pitch": -s_, "l_shoulder_pitch": -arm * 4 * s_,
+                        "r_shoulder_pitch": -arm * 4 * s_}
+        return f"leg {kind} {f:.2f} Hz", (dur, legs)
+    raise KeyError(f"no gesture family {family!r}; known: {', '.join(FAMILIES)}")
+
+
+def _distinct(x: np.ndarray, others: list[np.ndarray], min_dist: float) -> bool:
+    """Is x (T,20 rad) at least min_dist away from every other gesture, as the RMS difference of the
+    scaled trajectories over their common length relative to the larger one's RMS motion from home?"""
+    xs = to_scaled(x) - to_scaled(HOME_POSE)
+    for o in others:
+        os_ = to_scaled(o) - to_scaled(HOME_POSE)
+        n = min(len(xs), len(os_))
+        d = np.sqrt(np.mean((xs[:n] - os_[:n]) ** 2))
+        if d < min_dist * max(np.sqrt(np.mean(xs[:n] ** 2)), np.sqrt(np.mean(os_[:n] ** 2))):
+            return False
+    return True
+
+
+_GEN_CACHE: dict[str, list[tuple[str, str, tuple[float, Callable]]]] = {}
+
+
+def generated(split: str, k: int, min_dist: float = 0.4) -> dict[str, tuple[float, Callable]]:
+    """The first k generated gestures of a split ("dev" or "test"): families in turn, each drawn
+    from the split's own random stream, kept only if within 80 % of every joint's range and
+    `min_dist` away from those before it (_distinct). The first k of a split are the same whatever
+    k is, so DEV16 holds DEV8 (and a model trained on 8 can be taught the next ones)."""
+    if split not in _SPLIT_SEED:
+        raise KeyError(f"no split {split!r}; known: {', '.join(_SPLIT_SEED)}")
+    # TEST gestures are also kept apart from the first 32 of DEV (a near-copy would leak tuning)
+    others = [_sample(s, 1.0 / STEP_S)[1] for s in generated("dev", 32).values()] if split == "test" else []
+    got = _GEN_CACHE.setdefault(split, [])
+    rng_state = _GEN_CACHE.setdefault(split + "_rng", [np.random.default_rng(_SPLIT_SEED[split])])
+    rng = rng_state[0]
+    tries = 0
+    while len(got) < k:
+        fam = FAMILIES[len(got) % len(FAMILIES)]
+        desc, spec = _random_gesture(rng, fam)
+        x = _sample(spec, 1.0 / STEP_S)[1]
+        tries += 1
+        if tries > 100 * (k + 1):
+            raise RuntimeError(f"could not draw {k} distinct {split} gestures")
+        if check_limits(_sample(spec, RATE_HZ)[1]) or not _distinct(x, others + [_sample(s, 1.0 / STEP_S)[1] for _, _, s in got],
+                                                                   min_dist):
+            continue
+        got.append((f"{split}{len(got):02d}_{fam}", desc, spec))
+    return {name: spec for name, _, spec in got[:k]}
+
+
+def describe(split: str, k: int) -> dict[str, str]:
+    """name -> what the generated gesture does (for the bench's tables)."""
+    generated(split, k)
+    return {name: desc for name, desc, _ in _GEN_CACHE[split][:k]}
+
+
 # -- sampling ------------------------------------------------------------------------
 def _sample(spec: tuple[float, Callable], rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
     dur, f = spec
@@ -225,6 +349,9 @@ def _sample(spec: tuple[float, Callable], rate_hz: float) -> tuple[np.ndarray, n
 def gesture(name: str, rate_hz: float = RATE_HZ) -> tuple[np.ndarray, np.ndarray]:
     """(times s (T,), positions rad (T, 20)) of a suite gesture or unknown motion."""
     spec = GESTURES.get(name) or UNKNOWN.get(name)
+    if spec is None and name[:3] in ("dev", "tes") and name.split("_")[0][-2:].isdigit():  # a generated gesture
+        split = "dev" if name.startswith("dev") else "test"
+        spec = generated(split, int(name.split("_")[0][len(split):]) + 1).get(name)
     if spec is None:
         raise KeyError(f"no suite motion {name!r}; known: {', '.join([*GESTURES, *UNKNOWN])}")
     return _sample(spec, rate_hz)

@@ -29,7 +29,8 @@ from palro_svc.voice.synth import Voice, pad, speak  # noqa: E402
 VOICES = [Voice("en-us", 150, 50), Voice("en-us+f2", 140, 65), Voice("en-gb+m3", 175, 40)]
 
 
-def measure(n: int = 48) -> dict:
+def measure(n: int = 48, extra: tuple[str, ...] = ()) -> dict:
+    """`extra`: more `palro listen` options (e.g. --engine kws)."""
     keys = RobotKeys("r1")
     spool = Path(tempfile.mkdtemp(prefix="palro-voice-"))
     stack = Stack()
@@ -40,7 +41,7 @@ def measure(n: int = 48) -> dict:
         from palro_svc.voice.instruct import LISTENER_SYNONYMS
 
         syn = [a for x in LISTENER_SYNONYMS for a in ("--synonym", x)]
-        stack.start("listen", "--watch", str(spool), "--realtime", *syn)
+        stack.start("listen", "--watch", str(spool), "--realtime", *syn, *extra)
         with bus.open_session(stack.bus_config()) as s:
             bus.subscribe(s, keys.reward, coordinator_pb2.Reward,
                           lambda m: (lock.acquire(), rewards.append(time.time_ns()), lock.release()))
@@ -73,7 +74,7 @@ def measure(n: int = 48) -> dict:
                 "p50_ms": float(np.percentile(lat, 50)) if len(lat) else float("nan"),
                 "p95_ms": float(np.percentile(lat, 95)) if len(lat) else float("nan"),
                 "max_ms": float(lat.max()) if len(lat) else float("nan"),
-                "vad_window_s": RecognizerConfig().vad_window}
+                "vad_window_s": RecognizerConfig().vad_window, "options": list(extra)}
     finally:
         stack.close()
 

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
-from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.progress import BarColumn, Progress, TextColumn
 from rich.table import Table
 
 from palro_cli.common import bus_command, console
@@ -41,17 +41,21 @@ def train(
         help="take names, one primitive each (default: the recorder's takes named <preset>_*)")] = None,
     preset: Annotated[str, typer.Option(help="exp1 (Table 1, 20 joints) or exp2 (Table 3, 8 joints)")] = "exp1",
     optimizer: Annotated[str, typer.Option(help="paper (gradient descent, β) or adam")] = "adam",
-    iterations: Annotated[int, typer.Option(help="training iterations (0: the preset's default)")] = 0,
+    iterations: Annotated[int, typer.Option(
+        help="training iterations (0: chosen from the number of primitives, docs/rnnpb.md)")] = 0,
     seed: Annotated[int, typer.Option(help="random seed")] = 0,
     device: Annotated[str, typer.Option(help="cpu, or cuda[:N] where there is a GPU")] = "cpu",
     name: Annotated[str, typer.Option(help="a name for the model")] = "",
     primitive: Annotated[Optional[list[str]], typer.Option("--primitive", help="primitive names, one per take")] = None,
     target_rmse: Annotated[float, typer.Option(help="stop early at this RMSE (0: never)")] = 0.0,
     set_: Annotated[Optional[list[str]], typer.Option("--set", help="RNNPB config override KEY=JSON, e.g. closed_loop=\"none\"")] = None,
+    from_model: Annotated[str, typer.Option("--from", help="add the takes as new primitives to this model "
+                                            "(an id or latest) instead of training from scratch")] = "",
     *,
     bus: busmod.BusConfig,
 ) -> None:
-    """Train an RNNPB on takes from the recorder (through the trainer service)."""
+    """Train an RNNPB on takes from the recorder (through the trainer service), or with --from MODEL
+    teach a trained model the takes as new primitives (its own stay; a fraction of a full training)."""
     from palro.v1 import trainer_pb2
     from palro_svc.trainer.client import start_training
 
@@ -68,13 +72,16 @@ def train(
     from palro_svc.rnnpb.config import MAX_ITERS, config_from_preset
 
     if not 0 <= iterations <= MAX_ITERS:
-        raise BadRequest(f"--iterations must be within 0..{MAX_ITERS} (0: the preset's default), not {iterations}")
+        raise BadRequest(f"--iterations must be within 0..{MAX_ITERS} (0: chosen from the number of primitives), "
+                         f"not {iterations}")
     if preset in ("exp1", "exp2"):
         config_from_preset(preset, **overrides)  # unknown keys, wrong types, sizes out of bounds
+    if from_model and not takes:
+        raise BadRequest("--from MODEL needs the new takes to add, e.g. palro train --from latest my_wave")
     req = trainer_pb2.TrainRequest(
         takes=takes or [], robot=bus.robot, preset=preset, optimizer=optimizer, iterations=iterations, seed=seed,
         device=device, name=name, primitive_names=primitive or [], target_rmse=target_rmse,
-        overrides_json=json.dumps(overrides) if overrides else "",
+        overrides_json=json.dumps(overrides) if overrides else "", from_model=from_model,
     )
     with busmod.open_session(bus) as session:
         if not req.takes:
@@ -86,19 +93,33 @@ def train(
             req.takes[:] = found
             console.print(f"training on {', '.join(found)}")
         with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
-                      TextColumn("rmse {task.fields[rmse]}"), TimeRemainingColumn(), console=console) as progress:
-            task = progress.add_task("training", total=iterations or None, rmse="-")
+                      TextColumn("rmse {task.fields[rmse]}"), TextColumn("{task.fields[time]}"),
+                      console=console) as progress:
+            task = progress.add_task("training", total=iterations or None, rmse="-", time="")
+            said: dict = {}
 
             def show(st):
+                if st.warnings and "warnings" not in said:
+                    said["warnings"] = True
+                    for w in st.warnings:
+                        progress.console.print(f"[yellow]warning:[/] {w}")
+                if st.expected_s and "expected" not in said:
+                    said["expected"] = st.expected_s
+                    progress.console.print(f"{st.job_id}: {st.iterations} iterations"
+                                           f"{f', adding to {st.from_model}' if st.from_model else ''}; expected "
+                                           f"{_duration(st.expected_s)} (the pace of the first iterations)")
                 progress.update(task, completed=st.iteration, total=st.iterations or None,
                                 description=f"{st.job_id} {st.state}",
-                                rmse=f"{st.rmse:.4f}" if st.rmse else "-")
+                                rmse=f"{st.rmse:.4f}" if st.rmse else "-",
+                                time=f"{_duration(st.elapsed_s)} of {_duration(st.expected_s)} expected"
+                                if st.expected_s else _duration(st.elapsed_s))
 
             st = start_training(session, req, show)
     if st.state != "done":
         raise PalroError(f"job {st.job_id} {st.state}: {st.error or 'no model'}")
     console.print(f"model [bold]{st.model_id}[/]{f' ({name})' if name else ''}: rmse {st.rmse:.4f} after "
-                  f"{st.iteration} iterations in {st.elapsed_s:.1f}s; use it with --model {st.model_id}")
+                  f"{st.iteration} iterations in {st.elapsed_s:.1f}s"
+                  f"{f' (expected {st.expected_s:.1f}s)' if st.expected_s else ''}; use it with --model {st.model_id}")
     with busmod.open_session(bus) as session:
         render_fidelity(session, st.model_id)
 
@@ -119,11 +140,19 @@ def render_fidelity(session, model_id: str) -> None:
                       f"{f0.phase_min:.2f}", f"{f3.var_kept_min:.2f}/{f3.var_kept_median:.2f}{_miss(f3)}",
                       f"{f3.phase_min:.2f}", f"{f0.rmse_rad_max:.3f}")
     console.print(table)
+    from palro_svc.rnnpb.recognize import CLOSE_PB, close_pbs
+
+    for a, b, d in close_pbs(loaded.net):
+        console.print(f"[yellow]warning:[/] {a} and {b} have close PB vectors ({d:.3f} < {CLOSE_PB}): "
+                      "recognition may confuse them; teach one of them differently or drop one")
     cal = loaded.net.calibration
-    if cal.get("cal_confusions", 0) > 0 or cal.get("min_pb_gap", 1.0) < 0.05:
-        console.print(f"[yellow]warning:[/] two primitives have close PB vectors (smallest PB gap "
-                      f"{cal.get('min_pb_gap', float('nan')):.3f}; {int(cal.get('cal_confusions', 0))} of the "
-                      "calibration variants were named as another primitive): recognition may confuse them")
+    if cal.get("cal_confusions", 0) > 0:
+        console.print(f"[yellow]warning:[/] {int(cal['cal_confusions'])} of the calibration variants (noisy, "
+                      "faster, slower, bigger, smaller copies of the takes) were named as another primitive")
+
+
+def _duration(s: float) -> str:
+    return f"{s:.0f} s" if s < 120 else f"{s / 60:.1f} min"
 
 
 def _miss(f) -> str:

@@ -9,6 +9,7 @@ from palro_cli import health_cmds
 from palro_cli import act_cmds, takes_cmds, learn_cmds, teach_cmds
 from palro_cli import compose_cmds, reward_cmds, secure_cmds
 from palro_cli import voice_cmds
+from palro_cli import view_cmds
 
 app = typer.Typer(
     name="palro",
@@ -23,6 +24,7 @@ app.command("status")(robot_cmds.status)
 app.command("health")(health_cmds.health)
 app.command("demo")(services.demo)
 app.command("up")(services.up)
+app.command("view")(view_cmds.view)
 app.add_typer(robot_cmds.robot_app, name="robot")
 app.command("recorder")(teach_cmds.recorder)
 app.add_typer(teach_cmds.teach_app, name="teach")

@@ -72,6 +72,11 @@ def demo(
                                         "(the listener, spoken instructions and good/bad; ~2 min more)")] = False,
     voice_iterations: Annotated[int, typer.Option(help="training iterations of the Experiment II model "
                                                   "(0: the preset's default)")] = 0,
+    view: Annotated[bool, typer.Option("--view", help="also serve the live 3D view for a browser (`palro view`; "
+                                       "the address is printed)")] = False,
+    view_port: Annotated[int, typer.Option(help="with --view: the page's HTTP port", envvar="PALRO_VIEW_PORT")] = 9090,
+    view_grpc_port: Annotated[int, typer.Option(help="with --view: the data's gRPC port",
+                                                envvar="PALRO_VIEW_GRPC_PORT")] = 9876,
     bus: busmod.BusConfig,
 ) -> None:
     """The main job: record, train, generate and play the paper's Experiment I, learn the dance by Q-learning;
@@ -91,7 +96,8 @@ def demo(
     cfg = demo_svc.DemoConfig(out=Path(out), connect=bus.connect or None, zenoh_config=bus.config_file,
                               robot=bus.robot, iterations=iterations,
                               seconds_per_take=seconds_per_take, gif=not no_gif, voice=voice,
-                              voice_iterations=voice_iterations)
+                              voice_iterations=voice_iterations, view=view, view_port=view_port,
+                              view_grpc_port=view_grpc_port)
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
                   TextColumn("{task.fields[rmse]}"), TimeRemainingColumn(), console=console,
                   transient=True) as progress:
@@ -166,9 +172,11 @@ def up(
 
     signal.signal(signal.SIGTERM, _term)  # SIGTERM stops the stack as Ctrl-C does
     names = [s.strip() for s in services.split(",") if s.strip()]
-    unknown = [n for n in names if n not in ("sim", "recorder", "trainer", "generator")]
+    # What a stack runs (bus.SERVICES), and the live view beside it.
+    known = [busmod.SERVICES[s].cli for s in busmod.stack_services()] + [busmod.SERVICES["viewer"].cli]
+    unknown = [n for n in names if n not in known]
     if unknown:
-        raise BadRequest(f"unknown service(s): {', '.join(unknown)}")
+        raise BadRequest(f"unknown service(s): {', '.join(unknown)} (one of {', '.join(known)})")
     logs = data_dir() / "logs"
     with LocalStack(logs, router_port=port or (None if secure else 7447), secure_dir=secure) as stack:
         for name in names:
@@ -176,6 +184,10 @@ def up(
         with busmod.open_session(stack.bus_config) as session:
             stack.wait_alive(session, names)
         console.print(f"palro stack up on {stack.endpoint}: router, {', '.join(names)} (logs in {logs}); Ctrl-C stops it")
+        from palro_svc.viewer import default_host, view_url
+
+        console.print(f"watch it live: open {view_url(default_host())}" if "view" in names else
+                      "watch it live: add view to --services, or run `palro view`", highlight=False, soft_wrap=True)
         # How the other commands find this router (they default to port 7447):
         console.print("in another terminal, before other palro commands:", highlight=False)
         console.print(f"export PALRO_CONNECT={stack.endpoint}", highlight=False, soft_wrap=True)

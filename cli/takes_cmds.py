@@ -12,10 +12,12 @@ import typer
 from rich.table import Table
 
 from palro_cli.common import bus_command, console
+from palro_cli.view_cmds import take_view
 from palro_svc import bus as busmod
 from palro_svc.errors import BadRequest
 
 takes_app = typer.Typer(help="List, inspect, import, export and plot demonstrations.", no_args_is_help=True)
+takes_app.command("view")(take_view)
 
 
 def _client(session, bus):

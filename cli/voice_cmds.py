@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from pathlib import Path
@@ -31,9 +32,12 @@ def _vocab(good: str, bad: str, instructions: str, synonyms: list[str]):
 
 @bus_command
 def listen(
+    files: Annotated[Optional[list[Path]], typer.Argument(help="WAV files to read instead of the microphone "
+                                                          "(no router needed: without one nothing is published); "
+                                                          "`enroll` to learn a user's voice", show_default=False)] = None,
     *,
-    wav: Annotated[Optional[list[Path]], typer.Option("--wav", help="read WAV files (any rate; repeatable) "
-                                                      "instead of the microphone")] = None,
+    wav: Annotated[Optional[list[Path]], typer.Option("--wav", help="read WAV files (any rate, any PCM or float "
+                                                      "format): --wav a.wav b.wav, or repeated")] = None,
     wav_dir: Annotated[Optional[Path], typer.Option("--wav-dir", help="read every *.wav of a directory")] = None,
     watch: Annotated[Optional[Path], typer.Option("--watch", help="a spool directory: read (and delete) each "
                                                   "*.wav that appears, until stopped (the simulated instructor's input)")] = None,
@@ -49,9 +53,18 @@ def listen(
         "shake a hand,raise both hands,clap your hands",
     synonym: Annotated[Optional[list[str]], typer.Option(help="HEARD=PHRASE, e.g. 'well done=good' (repeatable)")] = None,
     task: Annotated[str, typer.Option(help="the task put into rewards and instructions (empty: the active one)")] = "",
+    engine: Annotated[str, typer.Option(help="sphinx (the pocketsphinx grammar) or kws (the keyword spotter "
+                                        "trained on synthesised speech; always with --user); see docs/voice.md")]
+        = "sphinx",
+    user: Annotated[Optional[str], typer.Option(help="use the voice enrolled under this name "
+                                                "(`palro listen enroll --user NAME`)")] = None,
+    repeats: Annotated[int, typer.Option(help="enroll: recordings per phrase from the microphone (3-5)")] = 3,
     bus: busmod.BusConfig,
 ) -> None:
-    """Listen to the instructor: spoken good/bad become Rewards, instructions Instructions, on the bus."""
+    """Listen to the instructor: spoken good/bad become Rewards, instructions Instructions, on the bus.
+
+    `palro listen enroll --user NAME` learns one person's voice: it asks for each phrase
+    --repeats times (or takes `--wav PHRASE=FILE`, or `--wav-dir DIR` of PHRASE_N.wav files)."""
     from palro_svc.lifecycle import install_stop_signals, setup_logging
     from palro_svc.voice import audio
     from palro_svc.voice.recognizer import RecognizerConfig
@@ -67,32 +80,86 @@ def listen(
             mark = "*" if d["default"] else " "
             console.print(f"{mark} {d['index']:3d}  {d['name']}  ({d['channels']} ch, {d['rate']:.0f} Hz)")
         return
-    files = audio.wav_files(wav or [], wav_dir) if (wav or wav_dir) else []
-    rc = RecognizerConfig() if threshold is None else RecognizerConfig(threshold=threshold)
+    given = list(wav or []) + list(files or [])
+    vocab = _vocab(good, bad, instructions, synonym or [])
+    if (files or [])[:1] == [Path("enroll")]:
+        return _enroll(vocab, user or "default", list(wav or []) + list(files[1:]), wav_dir, device, repeats)
+    files = audio.wav_files(given, wav_dir) if (given or wav_dir) else []
+    rc = RecognizerConfig(threshold=threshold, engine=engine, user=user)
     setup_logging("listener")
     stop = install_stop_signals()
 
     def show(h) -> None:
         r = h.result
+        if h.error:
+            if as_json:
+                print(json.dumps({"file": h.source.removeprefix("wav:"), "text": None, "heard": None, "confidence": 0.0,
+                                  "published": None, "reason": "unreadable", "error": h.error}), flush=True)
+            else:
+                console.print(f"{h.source}: not read: {h.error}", highlight=False)
+            return
         if as_json:
             print(json.dumps({"file": h.source.removeprefix("wav:"), "text": r.text or None, "heard": r.heard or None,
-                              "confidence": round(r.confidence, 3), "published": h.published or None,
+                              "kind": r.kind or None, "confidence": round(r.confidence, 3), "published": h.published or None,
                               "reason": r.reason or None, "start_s": round(r.start_s, 3), "end_s": round(r.end_s, 3),
-                              "latency_ms": round(h.latency_ms, 1)}), flush=True)
+                              "latency_ms": None if h.latency_ms != h.latency_ms else round(h.latency_ms, 1)}), flush=True)
         else:
             what = h.published or f"nothing ({r.reason})"
             console.print(f"{h.source}: heard {r.heard!r} ({r.confidence:.2f}) -> {what}", highlight=False)
 
-    cfg = ListenerConfig(bus=bus, vocab=_vocab(good, bad, instructions, synonym or []), recognizer=rc,
+    cfg = ListenerConfig(bus=bus, vocab=vocab, recognizer=rc,
                          wav=files, watch=watch, device=device, realtime=realtime, task=task)
-    heard = run(cfg, stop, show)
-    if as_json and files:
-        # A file in which nothing at all was heard still gets its line.
-        seen = {h.source for h in heard}
-        for f in files:
-            if f"wav:{f.name}" not in seen:
-                print(json.dumps({"file": f.name, "text": None, "heard": None, "confidence": 0.0,
-                                  "published": None, "reason": "no speech"}), flush=True)
+    with _progress() as progress:
+        run(cfg, stop, show, progress)
+
+
+@contextlib.contextmanager
+def _progress():
+    """A progress bar on stderr for the keyword model's fine-tuning (a new phrase's first use, an enrolment)."""
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    bar = Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+                   TimeElapsedColumn(), console=Console(stderr=True), transient=True)
+    tasks: dict = {}
+
+    def update(stage: str, i: int, n: int) -> None:
+        if not tasks:
+            bar.start()
+        if stage not in tasks:
+            tasks[stage] = bar.add_task(f"adapting the keyword model: {stage}", total=n)
+        bar.update(tasks[stage], completed=i, total=n)
+
+    try:
+        yield update
+    finally:
+        if tasks:
+            bar.stop()
+
+
+def _enroll(vocab, user: str, given: list[Path], wav_dir: Optional[Path], device: Optional[str], repeats: int) -> None:
+    """`palro listen enroll`: a user's recordings of each phrase fine-tune the keyword model."""
+    from palro_svc.errors import BadRequest
+    from palro_svc.voice import kws
+    from palro_svc.voice.enroll import collect_files, record_phrases
+
+    phrases = vocab.phrases()
+    kws.user_path(user)   # the name is checked before anything is recorded
+    if given or wav_dir:
+        recordings = collect_files(phrases, given, wav_dir)
+    else:
+        if not 3 <= repeats <= 5:
+            raise BadRequest(f"--repeats must be 3 to 5, not {repeats}")
+        recordings = record_phrases(phrases, repeats, device,
+                                    lambda p, i: console.print(f"say [bold]{p!r}[/bold] ({i}/{repeats})"))
+    with _progress() as progress:
+        base = kws.model_for(phrases, None, progress)
+        model = kws.enroll(base, recordings, progress=progress)
+    path = kws.user_path(user)
+    model.save(path)
+    n = sum(len(v) for v in recordings.values())
+    console.print(f"enrolled {user!r}: {n} recordings of {len(recordings)} phrases; use `palro listen --user {user}`"
+                  f" ({path})", highlight=False)
 
 
 @bus_command

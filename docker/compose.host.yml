@@ -23,4 +23,5 @@ services:
   generator: *host
   coordinator: *host
   listener: *host
+  viewer: *host
   cli: *host

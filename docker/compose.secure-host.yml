@@ -24,4 +24,5 @@ services:
   generator: *connect
   coordinator: *connect
   listener: *connect
+  viewer: *connect
   cli: *connect

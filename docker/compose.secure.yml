@@ -102,6 +102,13 @@ services:
       PALRO_ZENOH_CONFIG: /secure/listener.${PALRO_ROBOT:-r1}.json5
     volumes: *secure-volume
 
+  # The live view reads everything and commands nothing.
+  viewer:
+    environment:
+      PALRO_CONNECT: tls/router:${PALRO_PORT:-7447}
+      PALRO_ZENOH_CONFIG: /secure/viewer.json5
+    volumes: *secure-volume
+
   # The person at the CLI: everything. `-e PALRO_ZENOH_CONFIG=/secure/viewer.json5`
   # (or another role's file) for a narrower one.
   cli:

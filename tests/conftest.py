@@ -22,6 +22,49 @@ ROOT = Path(__file__).resolve().parent.parent
 PALRO = [sys.executable, "-m", "palro_cli.main"]
 
 
+# `make test-fast` runs `-m "not slow and not process and not netns and not
+# docker"`; `make test` runs everything. Tests mark themselves; these whole
+# files (or single tests, "file::test") are marked here, by what they cost.
+MARKS_BY_FILE = {
+    "test_compose.py": "docker",
+    "test_compose_secure.py": "docker",
+    "test_netns.py": "netns",
+    "test_demo.py": "slow",
+    "test_hardening_demo.py": "slow",
+    "test_install.py": "slow",
+    "test_generate_cli.py": "slow",
+    "test_two_robots.py": "slow",
+    "test_voice_exp2.py": "slow",
+    "test_recognize_and_figures.py": "slow",
+    "test_rnnpb_behaviour.py": "slow",
+    "test_generator_service.py": "slow",
+    "test_coordinator_service.py": "slow",
+    "test_secure.py::test_the_operator_runs_the_demo_on_a_secure_stack_from_palro_up": "slow",
+    "test_trainer_service.py::test_kill_9_mid_training_resumes_from_the_last_checkpoint": "slow",
+    "test_trainer_service.py::test_experiment_ii_preset_models_the_eight_upper_body_joints": "slow",
+    "test_trainer_service.py::test_train_from_the_cli_and_get_the_model_from_another_process": "slow",
+    "test_scale.py": "slow",
+    "test_train_incremental.py": "slow",
+    "test_voice_mic.py": "slow",
+    "test_recorder.py::test_each_shipped_choreography_records_all_20_joints_at_the_state_rate": "slow",
+    "test_choreo.py::test_shipped_choreography_keeps_the_robot_upright_and_is_tracked": "slow",
+    "test_process_lifetime.py::test_instructor_started_first_waits_for_trainer_robot_and_model": "slow",
+    # The secure stack with a trained model (its policy is checked without processes).
+    "test_secure.py::test_a_client_without_a_certificate_cannot_join": "slow",
+    "test_secure.py::test_a_viewer_watches_but_cannot_move_change_reward_or_delete": "slow",
+    "test_secure.py::test_the_operator_plays_a_learned_primitive_through_every_service": "slow",
+    "test_secure.py::test_reading_the_mode_never_sets_it": "slow",
+}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        name = item.nodeid.split("/")[-1].split("[")[0]
+        for key in (name.split("::")[0], name):
+            if key in MARKS_BY_FILE:
+                item.add_marker(getattr(pytest.mark, MARKS_BY_FILE[key]))
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -83,6 +126,9 @@ class Stack:
             PALRO_MODE="client",
             PALRO_DATA=str(tmp / "data"),
             PYTHONUNBUFFERED="1",
+            # Services die with this pytest process even if it is killed
+            # (palro_svc.lifecycle.watch_parent).
+            PALRO_PARENT_PID=str(os.getpid()),
         )
         for k in ("PALRO_LISTEN", "PALRO_ZENOH_CONFIG", "PALRO_ROBOT", "PALRO_MULTICAST"):
             self.env.pop(k, None)

@@ -1,4 +1,4 @@
-"""Fidelity measures (palro_svc/jobs/fidelity.py) on signals whose answer is known, and the
+"""Fidelity measures (palro_svc/rnnpb/fidelity.py) on signals whose answer is known, and the
 motion suite (bench/motion_suite.py) they are benchmarked on."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from palro_svc.jobs.fidelity import dominant_frequency, fidelity, is_periodic, shifted_corr
+from palro_svc.rnnpb.fidelity import dominant_frequency, fidelity, is_periodic, shifted_corr
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "bench"))
 import motion_suite as ms  # noqa: E402

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from palro_svc.jobs.fidelity import fidelity
+from palro_svc.rnnpb.fidelity import fidelity
 from palro_svc.rnnpb import gru
 from palro_svc.rnnpb.config import config_from_preset
 from palro_svc.rnnpb.data import JointScaling

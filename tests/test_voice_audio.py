@@ -39,7 +39,7 @@ def test_a_stereo_24_bit_file_reads_as_16k_mono(tmp_path):
 def test_bad_files_are_refused_in_one_line(tmp_path):
     junk = tmp_path / "junk.wav"
     junk.write_bytes(b"not a wav at all")
-    with pytest.raises(BadRequest, match="not a PCM WAV"):
+    with pytest.raises(BadRequest, match="not a WAV"):
         read_wav(junk)
     with pytest.raises(NotFound):
         read_wav(tmp_path / "missing.wav")

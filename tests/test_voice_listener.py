@@ -24,13 +24,10 @@ from tests.conftest import wait_for
 pytestmark = pytest.mark.skipif(not espeak_available(), reason="espeak-ng is not installed")
 
 KEYS = RobotKeys("r1")
-# A voice of the bench's tuning split at an ordinary pace: this test checks what
-# reaches the bus; accuracy on unseen voices is bench/bench_voice.py's (docs/voice.md).
-# Very slow bare words (espeak at 120 wpm) are rejected: the word's duration is
-# a rejection feature.
+# An espeak-ng voice at an ordinary pace: this test checks what reaches the
+# bus; accuracy on an engine never trained on is bench/bench_voice.py's
+# (docs/voice.md). The instructor's "yes that is good" is configured as a synonym.
 VOICE = Voice("en-gb+m3", 175, 40)
-# The bare "good" of espeak's voices is the recogniser's weakest phrase
-# (docs/voice.md); the instructor's "yes that is good" is configured as a synonym.
 SYNONYMS = ["--synonym", "yes that is good=good"]
 
 

@@ -48,8 +48,8 @@ class Served:
 def serve(
     session: zenoh.Session,
     key: str,
-    request_type: type[M],
-    handler: Callable[[M], Message],
+    request_type: type[M] | None,
+    handler: Callable[[M | None], Message],
     refusals: Refusals | None = None,
     worker: bool = False,
 ) -> Served:
@@ -59,13 +59,18 @@ def serve(
     `palro.v1.Error`; any other exception is logged and answered as
     "internal", and the service goes on. With `worker=True` the handler runs
     on a thread of its own instead of zenoh's, so it may take its time or
-    query the bus itself.
+    query the bus itself. `request_type` None: a query whose payload, if
+    any, is ignored unread (the handler gets None), for keys the contract
+    says take no request (`mode/get`).
     """
 
     def _handle(query: zenoh.Query) -> None:
         try:
             payload = query.payload
-            req = decode(payload, request_type) if payload is not None else request_type()
+            if request_type is None:
+                req = None
+            else:
+                req = decode(payload, request_type) if payload is not None else request_type()
             reply = handler(req)
             query.reply(query.key_expr, reply.SerializeToString(), encoding=encoding_of(type(reply)))
         except PalroError as exc:

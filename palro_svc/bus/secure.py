@@ -49,6 +49,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from palro_svc.bus.keys import ROOT, check_chunk
+from palro_svc.bus.service import SERVICES
 from palro_svc.errors import BadRequest, NotFound, PalroError
 from palro_svc.store_io import atomic_write_text
 
@@ -103,7 +104,8 @@ _READ_QUERIES = (
 ROLES: dict[str, Role] = {r.name: r for r in (
     Role("operator", "everything: the person at the CLI (play, train, delete, change modes)", everything=True),
     Role("viewer", "watch: states, status, takes and models; nothing that moves, changes or deletes",
-         subscribe=_READ_STREAMS, query=_READ_QUERIES),
+         # `palro view` also draws the joint targets (its ghost) and says it is alive.
+         subscribe=(*_READ_STREAMS, "{r}/joints/target"), query=_READ_QUERIES, alive=("{r}/alive/viewer",)),
     Role("router", "another site's router (it forwards for clients its own ACL admitted)", everything=True),
     Role("sim", "the robot: the emulator or a hardware adapter", robot_bound=True,
          publish=("{r}/joints/state", "{r}/status"),
@@ -159,8 +161,9 @@ ROLES: dict[str, Role] = {r.name: r for r in (
          alive=("{r}/alive/instructor",)),
 )}
 
-# Who may start which role's process under `palro up --secure`.
-SERVICE_ROLES = ("sim", "recorder", "trainer", "generator", "coordinator", "listener")
+# Who may start which role's process under `palro up --secure`: each
+# service of the registry runs as the role of its name.
+SERVICE_ROLES = tuple(SERVICES)
 
 
 def role_id(role: str, robot: str | None = None) -> str:

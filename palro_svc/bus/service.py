@@ -63,6 +63,8 @@ SERVICES: dict[str, ServiceSpec] = {s.name: s for s in (
     ServiceSpec("coordinator", "Q-learning over primitives from good/bad", True, in_stack=True),
     ServiceSpec("listener", "the voice listener: spoken rewards and instructions", True, command="listen"),
     ServiceSpec("instructor", "the simulated instructor: watches the robot, sends good/bad", True),
+    ServiceSpec("viewer", "the live 3D view in a browser: reads everything, commands nothing", True,
+                command="view"),
 )}
 
 
@@ -152,12 +154,16 @@ def run_service(name: str, bus_config: sessionmod.BusConfig, setup: Callable[[Se
     spec = SERVICES[name]
     svc_log = logging.getLogger(f"palro.{name}")
     refusals = codec.Refusals(svc_log)
+    up = False
     with sessionmod.open_session(bus_config) as session, contextlib.ExitStack() as exits:
         try:
             ctx = ServiceContext(spec, session, bus_config.robot, stop, exits, refusals)
             body = setup(ctx)
+            if stop.is_set():  # stopped while it set up (waited for what it needs): it never comes up
+                return
             token = sessionmod.declare_alive(session, spec.alive_key(bus_config.robot))
             exits.callback(token.undeclare)
+            up = True
             svc_log.info("%s up%s", name, f" for robot {bus_config.robot}" if spec.robot_bound else "")
             if body is not None:
                 body(stop)
@@ -167,4 +173,5 @@ def run_service(name: str, bus_config: sessionmod.BusConfig, setup: Callable[[Se
             # Before the ExitStack unwinds, whichever way we got here (a
             # failed setup too): the service's threads see it and end.
             stop.set()
-            svc_log.info("%s stopping (%d refused messages)", name, refusals.total)
+            if up:  # a setup that failed says why itself (one line at the CLI), nothing more
+                svc_log.info("%s stopping (%d refused messages)", name, refusals.total)

@@ -25,14 +25,15 @@ import numpy as np
 
 from palro.v1 import coordinator_pb2, generator_pb2, robot_pb2
 from palro_svc import bus
-from palro_svc.bus.keys import RobotKeys
-from palro_svc.coordinator.client import CoordinatorClient, make_reward
+from palro_svc.bus.keys import MODELS_INFO, RobotKeys
+from palro_svc.coordinator.client import make_reward
 from palro_svc.coordinator.qlearning import parse_target
-from palro_svc.errors import BadRequest
+from palro_svc.errors import BadRequest, BusError, NotFound
 
 log = logging.getLogger("palro.instructor")
 
 GRID = 40  # points a motion is compared at
+WAIT_SAY_EVERY_S = 10.0  # while waiting for the trainer, robot or recorder: how often to say so
 
 
 class MotionJudge:
@@ -118,7 +119,6 @@ class Instructor:
         self.config = config
         self.judge, self.names, self.joints = load_judge(session, robot, config.model_id)
         self.target = parse_target(config.target, len(self.names))
-        self.coordinator = CoordinatorClient(session, robot)
         self._lock = threading.Lock()
         self._states: deque = deque(maxlen=int(config.history_s * 200))
         self._segments: deque = deque(maxlen=200)          # (start_ns, state) of the generator's segments
@@ -177,32 +177,62 @@ class Instructor:
         return make_reward(good, "instructor", utterance=f"saw {self.names[seen]}", confidence=conf,
                            task=task, trial=trial, step=step)
 
-    def serve(self, stop: threading.Event) -> None:
-        subs = [
-            bus.subscribe(self.session, self.keys.state, robot_pb2.JointState, self.on_state),
-            bus.subscribe(self.session, self.keys.generator("status"), generator_pb2.GeneratorStatus,
-                          self.on_generator),
-            bus.subscribe(self.session, self.keys.coordinator("step"), coordinator_pb2.StepStatus, self.on_step),
-        ]
-        token = bus.declare_alive(self.session, self.keys.alive("instructor"))
-        log.info("instructor up: target %s over %s", "-".join(str(i + 1) for i in self.target),
-                 ", ".join(self.names))
+    def declare(self, ctx: bus.ServiceContext) -> None:
+        """Watch the robot, the generator and the coordinator; say good/bad."""
+        k = ctx.keys
+        ctx.subscribe(k.state, robot_pb2.JointState, self.on_state)
+        ctx.subscribe(k.generator("status"), generator_pb2.GeneratorStatus, self.on_generator)
+        ctx.subscribe(k.coordinator("step"), coordinator_pb2.StepStatus, self.on_step)
+        self._reward_pub = ctx.publisher(k.reward, coordinator_pb2.Reward, bus.EVENT)
+
+    def judge_steps(self, stop: threading.Event) -> None:
+        """Judge each step the coordinator waits on, until `stop`."""
+        while not stop.is_set():
+            try:
+                job = self.jobs.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            time.sleep(0.05)  # the last joint states of the step are still arriving
+            reward = self.judge_step(*job)
+            if reward is not None:
+                self._reward_pub.put(reward)
+
+
+def wait_ready(session, robot: str, config: InstructorConfig, stop: threading.Event,
+               say_every_s: float = WAIT_SAY_EVERY_S) -> Instructor | None:
+    """The instructor, once what it needs answers: the trainer (the model),
+    the robot (its joint order) and the recorder (the teacher takes). Until
+    then it says what it waits for (at once, then every `say_every_s`) and
+    waits, so a start order (compose, a script) need not put it last. With
+    `latest` it also waits for a first model; a model id that does not exist,
+    or a bad target, is an error at once. None if stopped meanwhile."""
+    said, said_at = "", 0.0
+    while not stop.is_set():
         try:
-            while not stop.is_set():
-                try:
-                    job = self.jobs.get(timeout=0.2)
-                except queue.Empty:
-                    continue
-                time.sleep(0.05)  # the last joint states of the step are still arriving
-                reward = self.judge_step(*job)
-                if reward is not None:
-                    self.coordinator.send_reward(reward)
-        finally:
-            token.undeclare()
-            for s in subs:
-                s.undeclare()
+            return Instructor(session, robot, config)
+        except BusError as exc:
+            why = str(exc)
+        except NotFound as exc:
+            if getattr(exc, "key", "") != MODELS_INFO or config.model_id not in ("", "latest"):
+                raise
+            why = f"no model yet ({exc})"
+        now = time.monotonic()
+        if why != said or now - said_at >= say_every_s:
+            log.warning("waiting: %s", why)
+            said, said_at = why, now
+        stop.wait(1.0)
+    return None
+
+
+def setup(ctx: bus.ServiceContext, config: InstructorConfig) -> bus.service.Body | None:
+    # Before it comes up: a start order need not put it last (wait_ready).
+    instructor = wait_ready(ctx.session, ctx.robot, config, ctx.stop)
+    if instructor is None:
+        return None
+    instructor.declare(ctx)
+    log.info("target %s over %s", "-".join(str(i + 1) for i in instructor.target), ", ".join(instructor.names))
+    return instructor.judge_steps
 
 
 def run(bus_config: bus.BusConfig, config: InstructorConfig, stop: threading.Event) -> None:
-    with bus.open_session(bus_config) as session:
-        Instructor(session, bus_config.robot, config).serve(stop)
+    bus.run_service("instructor", bus_config, lambda ctx: setup(ctx, config), stop)

@@ -240,10 +240,11 @@ class TrialStepper:
         self._all_good = all(v > 0 for v in self.rewards)
         self.over = False
 
-    def choose(self, rng: np.random.Generator) -> Step:
-        """Step 3 at the trial's next position."""
+    def choose(self, rng: np.random.Generator, state: int | None = None) -> Step:
+        """Step 3 at the trial's next position, in the design's state, or in
+        `state` when the world names it (Experiment II: the instruction heard)."""
         k = len(self.played)
-        s = self.design.state(k, self.played[-1] if self.played else None)
+        s = self.design.state(k, self.played[-1] if self.played else None) if state is None else state
         row = self.table.q[s]
         a = select_action(row, self.cfg.epsilon, rng)
         return Step(k, s, a, not is_greedy(row, a), row.tolist())

@@ -34,7 +34,6 @@ from palro.v1 import generator_pb2
 from palro_svc import bus
 from palro_svc.robot import motion
 from palro_svc.errors import BadRequest, BusError, PalroError
-from palro_svc.bus.keys import RobotKeys
 from palro_svc.trainer.models import LoadedModel, ModelCache, teacher_signal
 from palro_svc.robot.client import RobotClient
 from palro_svc.robot.safety import SafetyFilter
@@ -43,6 +42,12 @@ log = logging.getLogger("palro.generator")
 
 MAX_RATE_HZ = 1000.0
 MAX_RAW_STEPS = 600  # a minute at the network's 0.1 s step
+# A play request's bounds: primitives in one play (the rollouts are done
+# before the motion starts, on the request's thread), characters of one
+# primitive reference, and of the tag (published in every status).
+MAX_PRIMITIVES = 100
+MAX_REF_CHARS = 128
+MAX_TAG_CHARS = 256
 
 
 @dataclass
@@ -96,13 +101,13 @@ class _Now:
 
 
 class GeneratorService:
-    def __init__(self, session, robot: str, config: GeneratorConfig):
-        self.session = session
+    def __init__(self, ctx: bus.ServiceContext, config: GeneratorConfig):
+        self.session = session = ctx.session
         self.config = config
-        self.keys = RobotKeys(robot)
-        self.robot = RobotClient(session, robot, source="generator")
+        self.keys = ctx.keys
+        self.robot = RobotClient(session, ctx.robot, source="generator")
         self.models = ModelCache(session)
-        self.refusals = bus.Refusals(log)
+        self.refusals = ctx.refusals
         self._lock = threading.Lock()
         self._queue: deque[Play] = deque()
         self._wake = threading.Event()
@@ -113,8 +118,7 @@ class GeneratorService:
         self.last_finished = 0
         self.last_stopped = 0
         self._rate_window: deque[float] = deque(maxlen=2000)
-        self._status_pub = bus.publisher(session, self.keys.generator("status"), generator_pb2.GeneratorStatus,
-                                         bus.STATUS)
+        self._status_pub = ctx.publisher(self.keys.generator("status"), generator_pb2.GeneratorStatus, bus.STATUS)
         self._filter: SafetyFilter | None = None
         self._segment_changed = False
 
@@ -125,6 +129,14 @@ class GeneratorService:
             raise BadRequest(f"teacher ratio r={r:g} is outside [0, 1]")
         if bool(req.primitives) == bool(req.pb):
             raise BadRequest("give either primitives (names or 1-based numbers) or a raw PB vector")
+        if len(req.primitives) > MAX_PRIMITIVES:
+            raise BadRequest(f"{len(req.primitives)} primitives in one play: at most {MAX_PRIMITIVES}")
+        for ref in req.primitives:
+            if not 1 <= len(ref) <= MAX_REF_CHARS:
+                raise BadRequest(f"a primitive is a name or a 1-based number of 1-{MAX_REF_CHARS} characters, "
+                                 f"got {len(ref)}")
+        if len(req.tag) > MAX_TAG_CHARS:
+            raise BadRequest(f"a tag has at most {MAX_TAG_CHARS} characters, got {len(req.tag)}")
         model = self.models.get(req.model_id)
         step_s = model.step_s
         pieces: list[Piece] = []
@@ -144,6 +156,10 @@ class GeneratorService:
             pieces.append(Piece("pb(" + ",".join(f"{v:.3f}" for v in pb) + ")", model.generate(pb, start, steps)))
         else:
             for ref in req.primitives:
+                if ref not in model.primitives and ref.isdigit() and not ref.isascii():
+                    # "²" is a digit to str.isdigit but no number: not a 1-based index.
+                    raise BadRequest(f"primitive {ref!r} is neither a name of model {model.model_id} "
+                                     "nor a 1-based number (0-9)")
                 prim = model.primitive(ref)
                 steps = prim.steps
                 teacher = None
@@ -351,27 +367,24 @@ class GeneratorService:
         return None
 
 
+def setup(ctx: bus.ServiceContext, config: GeneratorConfig) -> bus.service.Body:
+    svc = GeneratorService(ctx, config)
+    ctx.on_close(svc.robot.close)
+    k = ctx.keys
+    ctx.serve(k.generator("play"), generator_pb2.PlayRequest, svc.handle_play, worker=True)
+    ctx.serve(k.generator("stop"), generator_pb2.StopRequest, svc.handle_stop, worker=True)
+    ctx.serve(k.generator("state"), generator_pb2.StopRequest, svc.handle_state)
+    log.info("streaming at %.0f Hz", config.rate_hz)
+
+    def stream(stop: threading.Event) -> None:
+        while not stop.is_set():
+            try:
+                svc.run_stream(stop)
+            except BusError as exc:  # the robot is not up yet: wait for it
+                log.warning("%s; retrying", exc)
+                stop.wait(1.0)
+    return stream
+
+
 def run(bus_config: bus.BusConfig, config: GeneratorConfig, stop: threading.Event) -> None:
-    with bus.open_session(bus_config) as session:
-        svc = GeneratorService(session, bus_config.robot, config)
-        k, r = svc.keys, svc.refusals
-        served = [
-            bus.serve(session, k.generator("play"), generator_pb2.PlayRequest, svc.handle_play, r, worker=True),
-            bus.serve(session, k.generator("stop"), generator_pb2.StopRequest, svc.handle_stop, r, worker=True),
-            bus.serve(session, k.generator("state"), generator_pb2.StopRequest, svc.handle_state, r),
-        ]
-        token = bus.declare_alive(session, k.alive("generator"))
-        log.info("generator up for robot %s at %.0f Hz", k.robot, config.rate_hz)
-        try:
-            while not stop.is_set():
-                try:
-                    svc.run_stream(stop)
-                except BusError as exc:  # the robot is not up yet: wait for it
-                    log.warning("%s; retrying", exc)
-                    stop.wait(1.0)
-        finally:
-            token.undeclare()
-            for s in served:
-                s.undeclare()
-            svc.robot.close()
-            log.info("generator stopping")
+    bus.run_service("generator", bus_config, lambda ctx: setup(ctx, config), stop)

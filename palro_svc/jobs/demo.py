@@ -67,6 +67,10 @@ class DemoConfig:
     # Also run Experiment II by voice (jobs/voice_stage.py); its training iterations (0: the preset's).
     voice: bool = False
     voice_iterations: int = 0
+    # Also serve the live 3D view (`palro view`) on these ports, for a browser.
+    view: bool = False
+    view_port: int = 9090
+    view_grpc_port: int = 9876
 
 
 class Report:
@@ -200,31 +204,15 @@ def _dance(session, config: DemoConfig, model, out: Path, report: Report, sequen
 
 
 def _plot_dance(danced, robot_model, path: Path) -> None:
-    import io
+    from palro_svc import figures
 
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(9, 4))
-    t = danced.times
-    for j, name in enumerate(danced.joint_names):
-        if np.ptp(danced.positions[:, j]) > 0.02:
-            ax.plot(t, danced.positions[:, j], lw=1, label=name)
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("angle (rad)")
-    ax.set_title("Figure 5 (b): the dance 3-1-2-3-4 as performed by the robot (measured)")
-    ax.legend(fontsize=6, ncol=3)
-    ax.grid(alpha=0.3)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
+    figures.joint_angles_png(path, danced.times, danced.positions, list(danced.joint_names),
+                             "Figure 5 (b): the dance 3-1-2-3-4 as performed by the robot (measured)",
+                             moving_only=True)
 
 
 def summary_markdown(report: Report, model, results: dict | None = None, stages_md: str = "") -> str:
-    """`results`: jobs.evaluation.evaluate's {primitive: {r: Reproduction}}; fidelity (jobs/fidelity.py)
+    """`results`: jobs.evaluation.evaluate's {primitive: {r: Reproduction}}; fidelity (rnnpb/fidelity.py)
     is the headline, what a person sees, on the moving joints only."""
     fid = results or {}
     lines = [
@@ -280,6 +268,19 @@ def summary_markdown(report: Report, model, results: dict | None = None, stages_
     return "\n".join(lines) + "\n"
 
 
+def _watch_live(session, stack, config: DemoConfig, say: Callable[[str], None]) -> None:
+    """With `view`, start `palro view` beside the stack and say where to look; else say how."""
+    from palro_svc.viewer import default_host, view_url
+
+    if not config.view:
+        say("watch it live in a browser: `palro demo --view` (or `palro view` against this stack)")
+        return
+    stack.start("view", "--robot", config.robot, "--port", str(config.view_port),
+                "--grpc-port", str(config.view_grpc_port))
+    stack.wait_alive(session, ["view"])
+    say(f"watch it live: open {view_url(default_host(), config.view_port, config.view_grpc_port)}")
+
+
 def run(config: DemoConfig, say: Callable[[str], None] = print, on_train_progress=None) -> Path:
     from palro_svc.jobs.evaluation import evaluate
     from palro_svc.jobs.figures import model_figures
@@ -296,12 +297,13 @@ def run(config: DemoConfig, say: Callable[[str], None] = print, on_train_progres
         if not join:
             data = Path(config.data_dir) if config.data_dir else out / "data"
             env = {"PALRO_DATA": str(data.resolve())}
-            for service in ("sim", "recorder", "trainer", "generator", "coordinator"):
+            for service in bus.stack_services():
                 stack.start(service, "--robot", config.robot, extra_env=env)
         with bus.open_session(stack.bus_config) as session, RobotClient(session, config.robot, "demo") as robot:
             if not join:
-                stack.wait_alive(session, ["sim", "recorder", "trainer", "generator", "coordinator"])
-                say(f"stack up on {stack.endpoint}: router, sim, recorder, trainer, generator, coordinator")
+                stack.wait_alive(session, bus.stack_services())
+                say(f"stack up on {stack.endpoint}: router, {', '.join(bus.stack_services())}")
+            _watch_live(session, stack, config, say)
             robot.model(timeout=15)
             robot.wait_state(10)
             takes = _record(session, robot, config.choreographies, config.seconds_per_take, report)
@@ -312,7 +314,7 @@ def run(config: DemoConfig, say: Callable[[str], None] = print, on_train_progres
                 row = report.rows.setdefault(name, {})
                 for r, rep in by_r.items():
                     row[f"gen_r{r:g}"] = rep.rmse
-                    if rep.fidelity is not None:  # the headline: moving joints only (jobs/fidelity.py)
+                    if rep.fidelity is not None:  # the headline: moving joints only (rnnpb/fidelity.py)
                         row[f"var_min_r{r:g}"] = rep.fidelity.var_kept_min
                         row[f"phase_min_r{r:g}"] = rep.fidelity.phase_min
             model_figures(session, model, out, r=0.3, results=results)

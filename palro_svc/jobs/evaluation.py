@@ -1,4 +1,4 @@
-"""How well a trained model reproduces its primitives: fidelity first (jobs/fidelity.py).
+"""How well a trained model reproduces its primitives: fidelity first (rnnpb/fidelity.py).
 
 Shared by `palro figures`, the demo report and the benchmarks: each primitive
 is generated from its own start pose with teacher ratio r (eq. (7)) and
@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from palro_svc.errors import BadRequest
-from palro_svc.jobs.fidelity import Fidelity, fidelity
+from palro_svc.rnnpb.fidelity import Fidelity, fidelity
 from palro_svc.trainer.models import LoadedModel, teacher_signal
 
 

@@ -20,10 +20,15 @@ from pathlib import Path
 
 from palro_svc import bus
 from palro_svc.errors import BusError
+from palro_svc.lifecycle import PARENT_ENV
 
 log = logging.getLogger("palro.launcher")
 
 PALRO = [sys.executable, "-m", "palro_cli.main"]
+
+# Commands whose liveliness token and secure role have another name than the
+# command: `palro view` is alive as, and joins as, the viewer (bus.SERVICES).
+TOKEN_OF = {s.cli: s.name for s in bus.SERVICES.values() if s.cli != s.name}
 
 
 def free_port() -> int:
@@ -43,7 +48,10 @@ class LocalStack:
         self.log_dir = Path(log_dir)
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.procs: list[tuple[str, subprocess.Popen]] = []
-        self.env = dict(os.environ, PYTHONUNBUFFERED="1")
+        # PALRO_PARENT_PID: each service dies with this process, however it
+        # ends (palro_svc.lifecycle.watch_parent), so a SIGKILLed launcher
+        # leaves no orphan behind.
+        self.env = dict(os.environ, PYTHONUNBUFFERED="1", **{PARENT_ENV: str(os.getpid())})
         self.secure_dir = Path(secure_dir) if secure_dir is not None else None
         if start_router:
             router_args = ["--listen"]
@@ -108,11 +116,13 @@ class LocalStack:
         from palro_svc.bus.keys import DEFAULT_ROBOT
 
         robot = args[args.index("--robot") + 1] if "--robot" in args[:-1] else self.env.get("PALRO_ROBOT") or DEFAULT_ROBOT
-        role = args[0] if args[0] in secure.ROLES else "operator"
+        role = TOKEN_OF.get(args[0], args[0])
+        role = role if role in secure.ROLES else "operator"
         return secure.config_path(self.secure_dir, role, robot if secure.ROLES[role].robot_bound else None)
 
     def wait_alive(self, session, services: list[str], timeout: float = 60.0) -> None:
         """Wait until each service's liveliness token is on the bus."""
+        services = [TOKEN_OF.get(s, s) for s in services]
         deadline = time.monotonic() + timeout
         missing = list(services)
         while time.monotonic() < deadline:

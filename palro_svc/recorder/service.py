@@ -12,7 +12,7 @@ Keys (proto/README.md, "Recorder and demonstrations"):
     palro/<robot>/recorder/status    Empty          -> RecorderStatus
     palro/<robot>/recorder/progress  RecorderStatus, published while recording
     palro/<robot>/takes/list         Empty          -> TakeList
-    palro/<robot>/takes/get          TakeRef        -> Demonstration
+    palro/<robot>/takes/get          TakeRef        -> Take
     palro/<robot>/takes/delete       TakeRef        -> TakeMeta
     palro/<robot>/takes/rename       RenameTake     -> TakeMeta
     palro/<robot>/takes/put          PutTake        -> TakeMeta
@@ -21,6 +21,10 @@ Threads. Zenoh callbacks only queue work: a state sample, or a query's job
 with a Future the callback waits on. One worker thread owns the store and
 the recording, so file writes never run on a zenoh thread and samples and
 commands are handled in the order they came.
+
+A write that fails (a full disk) ends the take in progress at once: what was
+flushed before is committed (flag `recovered`) if there is room for that,
+else at the next start once there is; the recorder goes on serving.
 """
 
 from __future__ import annotations
@@ -38,8 +42,7 @@ from palro.v1 import common_pb2, recorder_pb2, robot_pb2
 from palro_svc import bus
 from palro_svc.recorder.take_file import Quality, check_name
 from palro_svc.recorder.store import TakeStore
-from palro_svc.errors import BadRequest, BusError, Conflict, PalroError
-from palro_svc.bus.keys import RobotKeys
+from palro_svc.errors import BadRequest, Busy, BusError, Conflict, NotFound, PalroError
 from palro_svc.paths import data_dir as default_data_dir
 from palro_svc.robot.client import RobotClient
 
@@ -75,13 +78,19 @@ class RecorderConfig:
         return Path(self.data_dir) / robot / "takes"
 
 
+def _damage(exc: BaseException) -> str:
+    """One line on why a take file cannot be read."""
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
+
+
 class Recorder:
-    def __init__(self, session, keys: RobotKeys, config: RecorderConfig):
-        self.session = session
-        self.keys = keys
+    def __init__(self, ctx: bus.ServiceContext, config: RecorderConfig):
+        self.session = ctx.session
+        self.keys = keys = ctx.keys
         self.config = config
         self.store = TakeStore(config.store_root(keys.robot), Quality(config.min_samples, config.gap_factor))
-        self.refusals = bus.Refusals(log)
+        self.refusals = ctx.refusals
         self._work: queue.SimpleQueue = queue.SimpleQueue()
         self._recording = False  # read by the state callback, set by the worker
         self._last_state = 0.0   # time.monotonic() of the newest state
@@ -93,8 +102,10 @@ class Recorder:
         self._gone: dict[str, float] = {}
         self._leased = False  # the take in progress has a requester token
         self._last_meta: recorder_pb2.TakeMeta | None = None
-        self._robot = RobotClient(session, keys.robot, source="recorder")
-        self._progress = bus.publisher(session, keys.recorder_progress, recorder_pb2.RecorderStatus, bus.STATUS)
+        # Why the last take ended on a write failure, told to the next stop.
+        self._write_error = ""
+        self._robot = RobotClient(ctx.session, keys.robot, source="recorder")
+        self._progress = ctx.publisher(keys.recorder_progress, recorder_pb2.RecorderStatus, bus.STATUS)
 
     # -- zenoh callbacks: queue and return ------------------------------------
     def on_state(self, msg: robot_pb2.JointState) -> None:
@@ -135,13 +146,19 @@ class Recorder:
         if time.monotonic() - self._last_state > self.config.state_timeout_s:
             raise BusError(f"no joint state on {self.keys.state}: is the robot (palro sim) running?")
         model = self._robot.model(timeout=3.0)
+        self._recover_parts()  # a take a full disk ended, now that there may be room
         meta = recorder_pb2.TakeMeta(
             name=req.name, robot_id=model.robot_id or self.keys.robot, joint_names=model.names,
             created_ns=time.time_ns(), notes=req.notes, tags=req.tags, method=req.method,
             source=req.source, rate_hz=model.state_rate_hz,
         )
-        self.store.begin(meta, topic=self.keys.state, overwrite=req.overwrite,
-                         flush_period_s=self.config.flush_period_s)
+        try:
+            self.store.begin(meta, topic=self.keys.state, overwrite=req.overwrite,
+                             flush_period_s=self.config.flush_period_s)
+        except OSError as exc:
+            raise Busy(f"cannot start take {req.name!r}: {exc.strerror or exc} in {self.store.root}: "
+                       "free some space and try again") from None
+        self._write_error = ""
         self._n_joints = model.n
         self._max_duration = req.max_duration_s or self.config.max_take_s
         # A requester that holds a token is watched: when it goes, the take ends.
@@ -155,19 +172,27 @@ class Recorder:
     def stop(self, req: recorder_pb2.StopRecording) -> recorder_pb2.RecorderStatus:
         rec = self.store.recording
         if rec is None:
-            raise Conflict("not recording")
+            why, self._write_error = self._write_error, ""
+            raise Conflict(f"not recording: {why}" if why else "not recording")
         self._recording = False
         self._drain_states()
-        if req.discard:
+        if req.discard and self.store.recording is rec:
             rec.discard()
             log.info("discarded %s (%d samples)", rec.name, rec.samples)
             return recorder_pb2.RecorderStatus(recording=False, name=rec.name, samples=rec.samples)
         return self._commit(rec)
 
     def _commit(self, rec, flags: tuple[str, ...] = ()) -> recorder_pb2.RecorderStatus:
+        if self.store.recording is not rec:  # a write failed while the last states were drained
+            why, self._write_error = self._write_error, ""
+            raise Busy(why or f"take {rec.name!r} already ended")
         rec.meta.flags.extend(flags)
         elapsed = rec.elapsed_s
-        meta = rec.commit()
+        try:
+            meta = rec.commit()
+        except OSError as exc:
+            self._write_error = ""
+            raise self._write_failed(rec, exc) from None
         self._last_meta = meta
         log.info("committed %s: %d samples, %.2f s, %.1f Hz%s", meta.name, meta.samples, meta.duration_s,
                  meta.rate_hz, f", flags {','.join(meta.flags)}" if meta.flags else "")
@@ -187,14 +212,41 @@ class Recorder:
                                            elapsed_s=rec.elapsed_s, position=rec.last_position)
 
     def list(self, _req) -> recorder_pb2.TakeList:
-        return recorder_pb2.TakeList(takes=self.store.list())
+        """Every take, and every take file that cannot be read with why: a
+        damaged file is listed, never served, and never hides the others."""
+        out = recorder_pb2.TakeList()
+        for name in self.store.names():
+            try:
+                out.takes.append(self.store.meta(name))
+            except NotFound:  # deleted meanwhile
+                continue
+            except Exception as exc:
+                out.damaged.add(name=name, reason=_damage(exc))
+        return out
 
     def get(self, req: recorder_pb2.TakeRef) -> recorder_pb2.Take:
-        return self.store.load(check_name(req.name))
+        name = check_name(req.name)
+        try:
+            return self.store.load(name)
+        except PalroError:
+            raise
+        except Exception as exc:
+            raise NotFound(f"take {name!r} is damaged and cannot be read ({_damage(exc)}): "
+                           "delete it, or put a good copy with overwrite") from None
 
     def delete(self, req: recorder_pb2.TakeRef) -> recorder_pb2.TakeMeta:
-        meta = self.store.delete(check_name(req.name))
-        log.info("deleted %s", req.name)
+        name = check_name(req.name)
+        try:
+            meta = self.store.delete(name)
+        except PalroError:
+            raise
+        except Exception as exc:  # a damaged file: it goes all the same
+            if self.store.recording is not None and self.store.recording.name == name:
+                raise
+            self.store.path(name).unlink(missing_ok=True)
+            log.info("deleted damaged take %s (%s)", name, _damage(exc))
+            return recorder_pb2.TakeMeta(name=name)
+        log.info("deleted %s", name)
         return meta
 
     def rename(self, req: recorder_pb2.RenameTake) -> recorder_pb2.TakeMeta:
@@ -219,7 +271,40 @@ class Recorder:
         if len(msg.position) != self._n_joints:
             self.refusals.refuse("bad_state", f"{len(msg.position)} positions, expected {self._n_joints}")
             return
-        rec.write(msg, recv_ns)
+        try:
+            rec.write(msg, recv_ns)
+        except OSError as exc:
+            self._write_failed(rec, exc)
+
+    def _write_failed(self, rec, exc: OSError) -> Busy:
+        """A write of the take in progress failed (a full disk, most often):
+        end the take at once and keep what reached the disk. Its in-progress
+        file holds every chunk flushed before the failure; that is committed
+        now (`recovered`, `complete` false) if there is room, else at the
+        next start. Returns the error for a waiting stop."""
+        self._recording = False
+        try:
+            rec.close()
+        except Exception:  # the same failure again: what was flushed stays
+            pass
+        self.store._ended(rec)
+        kept = [m for m in self._recover_parts() if m.name == rec.name]
+        where = (f"committed as far as it got: {kept[0].samples} samples, flagged recovered" if kept else
+                 "what was flushed is kept and committed at the next start once there is room")
+        msg = f"take {rec.name!r} ended: cannot write to {self.store.root}: {exc.strerror or exc} ({where})"
+        log.error("%s", msg)
+        self._write_error = msg
+        if kept:
+            self._last_meta = kept[0]
+        self._progress.put(self.status())
+        return Busy(msg)
+
+    def _recover_parts(self) -> list[recorder_pb2.TakeMeta]:
+        try:
+            return self.store.recover()
+        except OSError as exc:
+            log.warning("a leftover take cannot be committed yet: %s", exc)
+            return []
 
     def _drain_states(self) -> None:
         """Write the states already queued (they arrived before stop)."""
@@ -240,7 +325,11 @@ class Recorder:
         rec = self.store.recording
         if rec is None:
             return
-        rec.maybe_flush()
+        try:
+            rec.maybe_flush()
+        except OSError as exc:
+            self._write_failed(rec, exc)
+            return
         if self._max_duration and rec.elapsed_s >= self._max_duration:
             self._recording = False
             self._drain_states()
@@ -290,42 +379,40 @@ class Recorder:
             self._drain_states()
             self._commit(rec, (FLAG_INTERRUPTED,))
 
+    def quit(self) -> None:
+        """Ask the worker to end (it commits a take in progress first)."""
+        self._work.put(("quit",))
+
     def close(self) -> None:
         self._robot.close()
-        self._progress.undeclare()
         self.store.close()
+
+
+def setup(ctx: bus.ServiceContext, config: RecorderConfig) -> None:
+    k = ctx.keys
+    # The progress publisher (declared by Recorder) closes after the store
+    # and the worker: the worker's last commit on the way out is published.
+    rec = Recorder(ctx, config)
+    ctx.on_close(rec.close)
+    rec.store.recover()  # logs each take it brings back
+    # Queries wait on the worker: it starts before they are served and ends
+    # after they are closed (the quit goes in before the join).
+    ctx.thread(rec.work, name="recorder-worker", join_s=4.0)
+    ctx.on_close(rec.quit)
+    h = rec.handler
+    ctx.subscribe(k.state, robot_pb2.JointState, rec.on_state)
+    ctx.serve(k.recorder_start, recorder_pb2.StartRecording, h(rec.start))
+    ctx.serve(k.recorder_stop, recorder_pb2.StopRecording, h(rec.stop))
+    ctx.serve(k.recorder_status, common_pb2.Empty, h(rec.status))
+    ctx.serve(k.takes("list"), common_pb2.Empty, h(rec.list))
+    ctx.serve(k.takes("get"), recorder_pb2.TakeRef, h(rec.get))
+    ctx.serve(k.takes("delete"), recorder_pb2.TakeRef, h(rec.delete))
+    ctx.serve(k.takes("rename"), recorder_pb2.RenameTake, h(rec.rename))
+    ctx.serve(k.takes("put"), recorder_pb2.PutTake, h(rec.put))
+    ctx.watch_alive(k.recorder_requester("*"), rec.on_requester)
+    log.info("%d takes in %s", len(rec.store.names()), rec.store.root)
 
 
 def run(bus_config: bus.BusConfig, config: RecorderConfig, stop: threading.Event) -> None:
     """Serve the recorder of `bus_config.robot` until `stop` is set."""
-    keys = RobotKeys(bus_config.robot)
-    with bus.open_session(bus_config) as session:
-        rec = Recorder(session, keys, config)
-        try:
-            rec.store.recover()  # logs each take it brings back
-            worker = threading.Thread(target=rec.work, name="recorder-worker", daemon=True)
-            worker.start()
-            h = rec.handler
-            handles = [
-                bus.subscribe(session, keys.state, robot_pb2.JointState, rec.on_state, rec.refusals),
-                bus.serve(session, keys.recorder_start, recorder_pb2.StartRecording, h(rec.start), rec.refusals),
-                bus.serve(session, keys.recorder_stop, recorder_pb2.StopRecording, h(rec.stop), rec.refusals),
-                bus.serve(session, keys.recorder_status, common_pb2.Empty, h(rec.status), rec.refusals),
-                bus.serve(session, keys.takes("list"), common_pb2.Empty, h(rec.list), rec.refusals),
-                bus.serve(session, keys.takes("get"), recorder_pb2.TakeRef, h(rec.get), rec.refusals),
-                bus.serve(session, keys.takes("delete"), recorder_pb2.TakeRef, h(rec.delete), rec.refusals),
-                bus.serve(session, keys.takes("rename"), recorder_pb2.RenameTake, h(rec.rename), rec.refusals),
-                bus.serve(session, keys.takes("put"), recorder_pb2.PutTake, h(rec.put), rec.refusals),
-            ]
-            handles.append(bus.watch_alive(session, keys.recorder_requester("*"), rec.on_requester))
-            token = bus.declare_alive(session, keys.alive("recorder"))
-            log.info("recorder for %s up: %d takes in %s", keys.robot, len(rec.store.names()), rec.store.root)
-            stop.wait()
-            token.undeclare()
-            for handle in handles:
-                handle.undeclare()
-            rec._work.put(("quit",))
-            worker.join(timeout=4.0)
-        finally:
-            rec.close()
-        log.info("recorder stopping (%d refused messages)", rec.refusals.total)
+    bus.run_service("recorder", bus_config, lambda ctx: setup(ctx, config), stop)

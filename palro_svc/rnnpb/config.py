@@ -10,6 +10,7 @@ silently ignored override.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, fields
 
 from palro_svc.rnnpb.errors import RNNPBError
@@ -141,6 +142,30 @@ class RNNPBConfig:
 # (measured: smallest PB gap 0.003, both primitives frozen); P = 4 has 16 (docs/rnnpb.md).
 GRU_N_PB = 4
 
+# Sizes from the number of primitives K (docs/rnnpb.md, "Sizes from K"; tuned on the motion
+# suite's DEV draw, reported on TEST): up to SIZE_BASE_K primitives the sizes of before; beyond,
+# hidden units grow with sqrt(K) (DEV K = 16: 96 units and 6000 iterations put 32/32 on target,
+# 64 units and 7000 iterations 30/32, 64 and 4000 16/32), iterations grow linearly, and the PB
+# nodes keep at least one corner of [0, 1]^P per primitive for the saturated PBs to settle in.
+SIZE_BASE_K = 6
+SIZE_BASE = dict(gru_hidden=64, n_pb=GRU_N_PB, max_iters=4000)
+ITERS_PER_EXTRA_PRIMITIVE = 200
+# Adding primitives to a trained model (train.extend): this fraction of a full training's iterations.
+INCREMENTAL_FRACTION = 0.3
+
+
+def sized_for(K: int) -> dict:
+    """{"gru_hidden", "n_pb", "max_iters"} for a GRU model of K primitives (the sizing rule)."""
+    if K < 1:
+        raise RNNPBError(f"need at least one primitive, not {K}")
+    if K <= SIZE_BASE_K:
+        return dict(SIZE_BASE)
+    H = SIZE_BASE["gru_hidden"] * math.sqrt(K / SIZE_BASE_K)
+    return {"gru_hidden": max(SIZE_BASE["gru_hidden"], 16 * int(H // 16)),  # multiples of 16, rounded down
+            "n_pb": max(SIZE_BASE["n_pb"], math.ceil(math.log2(K))),
+            "max_iters": SIZE_BASE["max_iters"] + ITERS_PER_EXTRA_PRIMITIVE * (K - SIZE_BASE_K)}
+
+
 # Table 1 (Experiment I, 20 joints) and Table 3 (Experiment II, 8 joints).
 PRESETS: dict[str, dict] = {
     "exp1": dict(n_in=20, n_hidden=30, n_pb=2, n_context=30, beta=0.02, eta1=0.9, eta2=0.9,
@@ -184,14 +209,16 @@ def make_config(base: dict | None = None, **overrides) -> RNNPBConfig:
     return RNNPBConfig(**{k: _check_type(k, v, known[k]) for k, v in merged.items()})
 
 
-def config_from_preset(name: str, **overrides) -> RNNPBConfig:
-    """Preset "exp1" (Table 1) or "exp2" (Table 3) with overrides checked by name and type."""
+def config_from_preset(name: str, primitives: int | None = None, **overrides) -> RNNPBConfig:
+    """Preset "exp1" (Table 1) or "exp2" (Table 3) with overrides checked by name and type.
+    primitives: K, for the GRU cell's sizes by `sized_for` (what is given in overrides wins)."""
     if name not in PRESETS:
         raise RNNPBError(f"unknown RNNPB preset {name!r}; known: {', '.join(PRESETS)}")
     if overrides.get("optimizer") == "paper":  # gradient descent with β is the paper's, on the paper's cell
         overrides.setdefault("cell", "elman")
     if overrides.get("cell", RNNPBConfig.cell) == "gru":
-        overrides.setdefault("n_pb", GRU_N_PB)
+        for key, value in (sized_for(primitives) if primitives else {"n_pb": GRU_N_PB}).items():
+            overrides.setdefault(key, value)
     return make_config(PRESETS[name], **overrides)
 
 

@@ -63,6 +63,22 @@ class GRUPB(nn.Module):
         self.x_mean.copy_(torch.as_tensor(mean, dtype=self.x_mean.dtype))
         self.x_scale.copy_(torch.as_tensor(scale, dtype=self.x_scale.dtype))
 
+    @torch.no_grad()
+    def renormalize(self, mean, scale) -> None:
+        """Change the fixed joint normalisation to (mean, scale) without changing what the network
+        computes: the input and output weights absorb the change (x̂ W_x and (h W_o + b_o) σ + μ are
+        the same functions of x and h). Why: a trained model taught a new take gets the
+        normalisation of all its takes, so that a joint only the new take moves is not scaled by
+        the floor of a joint that was still."""
+        mean = torch.as_tensor(mean, dtype=self.x_mean.dtype, device=self.x_mean.device)
+        scale = torch.as_tensor(scale, dtype=self.x_scale.dtype, device=self.x_scale.device)
+        mu, sd = self.x_mean.clone(), self.x_scale.clone()
+        self.b += ((mean - mu) / sd) @ self.W_x
+        self.W_x *= (scale / sd)[:, None]
+        self.b_o.copy_((self.b_o * sd + mu - mean) / scale)
+        self.W_o *= (sd / scale)[None, :]
+        self.set_io_norm(mean, scale)
+
     def initial_context(self, K: int) -> torch.Tensor:
         """(K, H) hidden state fed into step 0 (the same for every primitive)."""
         return self.h0.expand(K, -1)
@@ -116,48 +132,81 @@ def effective(model: GRUPB, pbo: torch.Tensor):
     return W4x, W4h, bias, m.W_o * sd, m.b_o * sd + mu, m.h0
 
 
+class Workspace:
+    """Buffers of one forward + backward pass and their per-step views, made once per shape.
+
+    Why: the step loops are bound by per-op overhead (docs/rnnpb.md, "Hand-written BPTT");
+    allocating the buffers and cutting them into per-step views costs about as much as the
+    arithmetic of a pass, so a trainer keeps one workspace for all its iterations. What
+    `forward` returns lives here: the next pass with the same workspace overwrites it."""
+
+    def __init__(self):
+        self.key = None
+
+    def get(self, S: int, K: int, N: int, H: int, dt, dev) -> "Workspace":
+        key = (S, K, N, H, dt, dev)
+        if key == self.key:
+            return self
+        self.key = key
+        e = lambda *shape: torch.empty(*shape, dtype=dt, device=dev)  # noqa: E731
+        self.Xs, self.G, self.Nn, self.Hs, self.Y = e(S, K, N), e(S, K, 4 * H), e(S, K, H), e(S + 1, K, H), e(S, K, N)
+        G = self.G
+        self.gs, self.rzs, self.rs, self.zs, self.nxs, self.nhs = (v.unbind(0) for v in (
+            G, G[..., : 2 * H], G[..., :H], G[..., H: 2 * H], G[..., 2 * H: 3 * H], G[..., 3 * H:]))
+        self.ns, self.hs = self.Nn.unbind(0), self.Hs.unbind(0)
+        self.coef, self.Dc, self.DYo = e(S, K, 5, H), e(S, K, 5 * H), e(S, K, H)
+        self.dyos, self.dyo1s = self.DYo.unbind(0), self.DYo.unsqueeze(2).unbind(0)  # dh(t) accumulates in DYo[t]
+        self.dcs, self.d5s, self.cs = self.Dc.unbind(0), self.Dc.view(S, K, 5, H).unbind(0), self.coef.unbind(0)
+        self.eye = torch.eye(H, dtype=dt, device=dev)
+        return self
+
+
 @torch.no_grad()
-def forward(W4x, W4h, bias, Wo, bo, h0, X, r: float, noise=None):
+def forward(W4x, W4h, bias, Wo, bo, h0, X, r: float, noise=None, ws: Workspace | None = None):
     """Forward pass, time-major. X (K,T,N) teacher, r the teacher ratio of eq. (7) for this
-    iteration (one value for all steps), noise (K,S,N) or None. Per step: the input (one op),
-    the gates (two matmuls into one buffer), two nonlinearities, the state blend, the output.
+    iteration (one value for all steps), noise (K,S,N) or None; ws the buffers to use (a new
+    Workspace if None).
+
+    The fed-back output is folded into the recurrence: step t's input is
+    (1-r)·(h(t) W_o + b_o) + r·x_d(t) (+ noise), so its gate terms are
+    h(t)·[(1-r) W_o W4x] + [(1-r) b_o W4x + (r·x_d(t) + noise) W4x], and the teacher's part of
+    every step is one matmul up front. A step is then one matmul (h(t) times W4h + (1-r) W_o W4x)
+    and four in-place elementwise ops; the inputs and outputs are two matmuls after the loop.
     Returns the buffers the backward pass needs: Xs (S,K,N) inputs, G (S,K,4H) gate values
     (r, z after the sigmoid; n_x, n_h pre-activations), Nn (S,K,H), Hs (S+1,K,H) with Hs[0] = h0,
     and Y (S,K,N)."""
     K, T, N = X.shape
-    S, H, dt = T - 1, h0.shape[0], X.dtype
+    S, H = T - 1, h0.shape[0]
+    w = (ws or Workspace()).get(S, K, N, H, X.dtype, X.device)
+    Xs, G, Nn, Hs, Y = w.Xs, w.G, w.Nn, w.Hs, w.Y
     Xt = X.transpose(0, 1)
-    C = r * Xt[:S]  # the teacher's share of eq. (7) (+ noise), known up front
+    C = torch.mul(Xt[:S], r, out=Xs)  # the teacher's share of eq. (7) (+ noise), known up front; Xs is its buffer
     if noise is not None:
-        C = C + noise.transpose(0, 1)
-    Xs = torch.empty(S, K, N, dtype=dt, device=X.device)
-    G = torch.empty(S, K, 4 * H, dtype=dt, device=X.device)
-    Nn = torch.empty(S, K, H, dtype=dt, device=X.device)
-    Hs = torch.empty(S + 1, K, H, dtype=dt, device=X.device)
+        C += noise.transpose(0, 1)
+    g2 = G.view(S * K, 4 * H)
+    torch.addmm(bias.repeat(S, 1), C.view(S * K, N), W4x, out=g2)
+    if r != 1:
+        G[1:] += (1 - r) * (bo @ W4x)
+    x0 = Xt[0] if noise is None else Xt[0] + noise[:, 0]  # step 0 starts from the take's first frame
+    torch.addmm(bias, x0, W4x, out=G[0]).addmm_(h0.expand(K, H), W4h)  # step 0's input is not fed back
+    Wr = W4h if r == 1 else torch.addmm(W4h, Wo, W4x, alpha=1 - r)  # (H,4H): the state's and the fed-back output's
     Hs[0] = h0
-    Xs[0] = Xt[0] if noise is None else Xt[0] + noise[:, 0]  # step 0 starts from the take's first frame
-    if r == 1:  # teacher forcing: every input is known, so their gate terms are one matmul
-        Xs[1:] = C[1:]
-        torch.add(Xs @ W4x, bias, out=G)
-    y = None
+    gs, rzs, rs, zs, nxs, nhs, ns, hs = w.gs, w.rzs, w.rs, w.zs, w.nxs, w.nhs, w.ns, w.hs
     for t in range(S):
-        if r == 1:
-            g = G[t].addmm_(Hs[t], W4h)
-        else:
-            if t > 0:
-                torch.add(C[t], y, alpha=1 - r, out=Xs[t])  # eq. (7): (1-r)·y(t-1) + r·x_d(t) (+ noise)
-            g = torch.addmm(bias, Xs[t], W4x, out=G[t]).addmm_(Hs[t], W4h)
-        rz = g[:, : 2 * H].sigmoid_()
-        n = torch.addcmul(g[:, 2 * H: 3 * H], rz[:, :H], g[:, 3 * H:], out=Nn[t]).tanh_()
-        h = torch.lerp(n, Hs[t], rz[:, H:], out=Hs[t + 1])  # (1-z)·n + z·h
-        if r != 1:
-            y = torch.addmm(bo, h, Wo)
-    Y = Hs[1:] @ Wo + bo
+        if t:
+            gs[t].addmm_(hs[t], Wr)
+        rzs[t].sigmoid_()
+        torch.addcmul(nxs[t], rs[t], nhs[t], out=ns[t]).tanh_()
+        torch.lerp(ns[t], hs[t], zs[t], out=hs[t + 1])  # (1-z)·n + z·h
+    torch.addmm(bo, Hs[1:].view(S * K, H), Wo, out=Y.view(S * K, N))
+    if S > 1:  # the inputs as eq. (7) made them: (1-r)·y(t-1) + r·x_d(t) (+ noise)
+        Xs[1:].add_(Y[:-1], alpha=1 - r)
+    Xs[0] = x0
     return Xs, G, Nn, Hs, Y
 
 
 @torch.no_grad()
-def backward(W4x, W4h, Wo, Xs, G, Nn, Hs, dY, r: float):
+def backward(W4x, W4h, Wo, Xs, G, Nn, Hs, dY, r: float, ws: Workspace | None = None):
     """∂L/∂ of forward's effective matrices, given dY = ∂L/∂Y (S,K,N).
 
     The gate derivatives are computed for all steps at once; the loop then carries only
@@ -167,29 +216,28 @@ def backward(W4x, W4h, Wo, Xs, G, Nn, Hs, dY, r: float):
     """
     S, K, N = Xs.shape
     H = Nn.shape[2]
-    dt, dev = Xs.dtype, Xs.device
+    w = (ws or Workspace()).get(S, K, N, H, Xs.dtype, Xs.device)
     R, Z, A, Hp = G[..., :H], G[..., H: 2 * H], G[..., 3 * H:], Hs[:-1]
-    cA = (1 - Z) * (1 - Nn * Nn)  # ∂h'/∂(pre-activation of n)
-    coef = torch.stack([cA * A * R * (1 - R), (Hp - Nn) * Z * (1 - Z), cA, cA * R, Z], 2)  # (S,K,5,H)
-    DYo = dY @ Wo.T  # (S,K,H)
-    eye = torch.eye(H, dtype=dt, device=dev)
-    M = torch.cat([(1 - r) * (W4x.T @ Wo.T) + W4h.T, eye], 0).contiguous()  # (5H,H)
-    Dc = torch.empty(S, K, 5 * H, dtype=dt, device=dev)
-    D5 = Dc.view(S, K, 5, H)
-    torch.mul(DYo[S - 1].unsqueeze(1), coef[S - 1], out=D5[S - 1])
+    coef, Dc = w.coef, w.Dc
+    cA = torch.mul(Nn, Nn, out=coef[:, :, 2]).neg_().add_(1).mul_(1 - Z)  # ∂h'/∂(pre-activation of n)
+    torch.mul(cA, R, out=coef[:, :, 3])
+    torch.mul(coef[:, :, 3], A, out=coef[:, :, 0]).mul_(1 - R)
+    torch.sub(Hp, Nn, out=coef[:, :, 1]).mul_(Z).mul_(1 - Z)
+    coef[:, :, 4] = Z
+    torch.mm(dY.reshape(S * K, N), Wo.T, out=w.DYo.view(S * K, H))
+    M = torch.cat([torch.addmm(W4h.T, W4x.T, Wo.T, alpha=1 - r), w.eye], 0)  # (5H,H)
+    dcs, d5s, cs, dyos, dyo1s = w.dcs, w.d5s, w.cs, w.dyos, w.dyo1s
+    torch.mul(dyo1s[S - 1], cs[S - 1], out=d5s[S - 1])
     for t in range(S - 2, -1, -1):
-        torch.mul(torch.addmm(DYo[t], Dc[t + 1], M).unsqueeze(1), coef[t], out=D5[t])
-    dh0 = (Dc[0] @ torch.cat([W4h.T, eye], 0)).sum(0)  # h0 enters step 0 through W4h and z·h
-    Dg = Dc[..., : 4 * H]
-
-    def flat(T_):
-        return T_.reshape(S * K, -1)
-
-    dYt = dY.clone()
-    if r != 1:
-        dYt[:-1] += (1 - r) * (Dg[1:] @ W4x.T)  # y(t) is part of step t+1's input
-    return (flat(Xs).T @ flat(Dg), flat(Hp).T @ flat(Dg), Dg.sum(0), flat(Hs[1:]).T @ flat(dYt), flat(dYt).sum(0),
-            dh0)
+        dyos[t].addmm_(dcs[t + 1], M)  # dh(t), in place of its output share
+        torch.mul(dyo1s[t], cs[t], out=d5s[t])
+    dh0 = (Dc[0] @ torch.cat([W4h.T, w.eye], 0)).sum(0)  # h0 enters step 0 through W4h and z·h
+    Dg = Dc.view(S * K, 5 * H)[:, : 4 * H]
+    dYt = dY.reshape(S * K, N).clone()
+    if r != 1 and S > 1:  # y(t) is part of step t+1's input
+        dYt[: (S - 1) * K].addmm_(Dg[K:], W4x.T, alpha=1 - r)
+    fH = Hs.view((S + 1) * K, H)
+    return (Xs.view(S * K, N).T @ Dg, fH[: S * K].T @ Dg, Dc[..., : 4 * H].sum(0), fH[K:].T @ dYt, dYt.sum(0), dh0)
 
 
 def loss_weights(X: torch.Tensor, lengths: torch.Tensor, floor: float) -> torch.Tensor:
@@ -225,19 +273,22 @@ def _variance_grad(Y, valid, var_t, w_mv, weight: float, eps: float = 1e-6):
     return L, (weight * w_mv * 2 * lr / (var_g + eps) * 2 / n) * d  # the mean's share sums to 0
 
 
-def bptt(model: GRUPB, X, wmask, u, r: float, noise=None, need_weight_grads: bool = True, var_loss=None):
+def bptt(model: GRUPB, X, wmask, u, r: float, noise=None, need_weight_grads: bool = True, var_loss=None,
+         ws: Workspace | None = None):
     """Forward + backward of L = ½ Σ wmask·e² for the padded batch X (K,T,N).
 
     wmask (S,K,N): loss weight × step mask / number of valid steps; u (K,P) or (K,1,P) PB
     internal values (requires_grad for the PB gradient). Gradients land in .grad of the
     model's parameters (if need_weight_grads) and of u. var_loss = (weight, var_t, w_mv) adds
-    the rollout-variance term of `_variance_grad`. Returns (L, sse_k (K,) unweighted).
+    the rollout-variance term of `_variance_grad`; ws the buffers to reuse (a trainer keeps one).
+    Returns (L, sse_k (K,) unweighted).
     """
     u2 = u.reshape(u.shape[0], -1)
-    with torch.enable_grad():
-        eff = effective(model, model.pb_output(u2))
-    W4x, W4h, bias, Wo, bo, h0 = (t.detach() for t in eff)
-    Xs, G, Nn, Hs, Y = forward(W4x, W4h, bias, Wo, bo, h0, X, r, noise)
+    with torch.no_grad():
+        pbo = model.pb_output(u2)
+        W4x, W4h, bias, Wo, bo, h0 = effective(model, pbo)
+    ws = ws or Workspace()
+    Xs, G, Nn, Hs, Y = forward(W4x, W4h, bias, Wo, bo, h0, X, r, noise, ws)
     e = Y - X.transpose(0, 1)[1:]
     we = e * wmask
     L = 0.5 * float((we * e).sum())
@@ -245,12 +296,41 @@ def bptt(model: GRUPB, X, wmask, u, r: float, noise=None, need_weight_grads: boo
     if var_loss is not None and var_loss[0] > 0:
         Lv, dv = _variance_grad(Y, (wmask[..., :1] > 0).to(Y.dtype), var_loss[1], var_loss[2], var_loss[0])
         L, we = L + Lv, we + dv
-    grads = backward(W4x, W4h, Wo, Xs, G, Nn, Hs, we, r)
-    if need_weight_grads:
-        torch.autograd.backward(eff, grads)
-    else:  # recognition: only the PB moves
-        torch.autograd.backward(eff[2], grads[2], inputs=[u])
+    grads = backward(W4x, W4h, Wo, Xs, G, Nn, Hs, we, r, ws)
+    _effective_grads(model, pbo, u, grads, need_weight_grads)
     return L, sse_k
+
+
+def _accumulate(t: torch.Tensor, g: torch.Tensor) -> None:
+    """.grad += g, as autograd would (the caller zeroes the gradients between iterations)."""
+    if t.grad is None:
+        t.grad = g.reshape(t.shape).clone()
+    else:
+        t.grad += g.reshape(t.shape)
+
+
+@torch.no_grad()
+def _effective_grads(model: GRUPB, pbo, u, grads, need_weight_grads: bool) -> None:
+    """Carry ∂L/∂(effective matrices) back through `effective` and eq. (1) to the parameters
+    and u: the chain rule of those few ops written out (an autograd graph for them cost about
+    a tenth of an iteration). Checked against autograd with tests/test_rnnpb_gru.py."""
+    m, H = model, model.H
+    dW4x, dW4h, dbias, dWo, dbo, dh0 = grads
+    sd, mu = m.x_scale, m.x_mean
+    dgp = dbias[:, : 3 * H]  # (K,3H): gp = pbo W_p + b − (μ/σ) W_x
+    dpbo = dgp @ m.W_p.T
+    _accumulate(u, dpbo * (m.cfg.alpha_pb * pbo * (1 - pbo)))  # eq. (1): pbo = sigmoid(α_pb·u)
+    if not need_weight_grads:  # recognition: only the PB moves
+        return
+    db = dgp.sum(0)
+    _accumulate(m.W_x, dW4x[:, : 3 * H] / sd[:, None] - (mu / sd)[:, None] * db[None, :])
+    _accumulate(m.W_p, pbo.T @ dgp)
+    _accumulate(m.b, db)
+    _accumulate(m.W_h, torch.cat([dW4h[:, : 2 * H], dW4h[:, 3 * H:]], 1))
+    _accumulate(m.b_hn, dbias[:, 3 * H:].sum(0))
+    _accumulate(m.W_o, dWo * sd[None, :])
+    _accumulate(m.b_o, dbo * sd)
+    _accumulate(m.h0, dh0)
 
 
 @torch.no_grad()

@@ -280,3 +280,35 @@ def calibrate(tm, takes, seed: int = 0, noise: float = 0.01) -> dict:
         # a window whose joints move unlike any stretch of the named take is refused (issue 9)
         **({"motion_threshold": m * max(motions), "cal_max_motion": max(motions)} if tm.takes is not None else {}),  # calibration variants named as another primitive (gru)
     }
+
+
+# -- telling primitives apart (issue 19: `palro train` names the pairs) --------------------
+ALIKE_TAKES = 0.25  # take_distance below this: the PBs of the two may not tell them apart
+CLOSE_PB = 0.05  # PB distance below this after training: recognition may confuse the two
+
+
+def take_distance(a: np.ndarray, b: np.ndarray) -> float:
+    """How unlike two takes (T,N scaled) are: the RMS difference over their common length,
+    relative to the larger of their RMS motions away from their start poses (0 = the same
+    motion, ~1.4 = unrelated ones of the same size). A gesture and its noisy or ±10 % amplitude
+    copy are 0.1-0.2 apart (a time-warped copy of an oscillation is not: its phase drifts); the
+    closest pair of different gestures of the motion suite (hand-made and generated) is 0.29 apart."""
+    n = min(len(a), len(b))
+    a, b = np.asarray(a[:n], float), np.asarray(b[:n], float)
+    scale = max(float(np.sqrt(np.mean((a - a[0]) ** 2))), float(np.sqrt(np.mean((b - b[0]) ** 2))), 1e-3)
+    return float(np.sqrt(np.mean((a - b) ** 2))) / scale
+
+
+def alike_takes(sequences, names, threshold: float = ALIKE_TAKES) -> list[tuple[str, str, float]]:
+    """(name, name, distance) of the pairs of takes closer than threshold, closest first."""
+    pairs = [(names[i], names[j], take_distance(sequences[i], sequences[j]))
+             for i in range(len(names)) for j in range(i + 1, len(names))]
+    return sorted((p for p in pairs if p[2] < threshold), key=lambda p: p[2])
+
+
+def close_pbs(tm, threshold: float = CLOSE_PB) -> list[tuple[str, str, float]]:
+    """(name, name, PB distance) of a trained model's primitive pairs closer than threshold."""
+    pb = tm.pb.detach().cpu().numpy()
+    pairs = [(tm.names[i], tm.names[j], float(np.linalg.norm(pb[i] - pb[j])))
+             for i in range(len(pb)) for j in range(i + 1, len(pb))]
+    return sorted((p for p in pairs if p[2] < threshold), key=lambda p: p[2])

@@ -28,9 +28,10 @@ from typing import Callable
 import numpy as np
 import torch
 
-from palro_svc.rnnpb.config import RNNPBConfig, stored_config
+from palro_svc.rnnpb.config import INCREMENTAL_FRACTION, RNNPBConfig, make_config, sized_for, stored_config
 from palro_svc.rnnpb.data import pad_sequences
 from palro_svc.rnnpb.errors import RNNPBError
+from palro_svc.rnnpb.fidelity import PHASE_MIN, VAR_BAND, fidelity
 from palro_svc.rnnpb.bptt import bptt, step_mask
 from palro_svc.rnnpb.model import PARAM_NAMES, RNNPB
 from palro_svc.rnnpb import gru, recognize
@@ -94,7 +95,9 @@ class Trainer:
     sequences: list of (T_k, N) arrays in scaled units, one per primitive.
     """
 
-    def __init__(self, cfg: RNNPBConfig, sequences, names=None, device: str | torch.device = "cpu"):
+    def __init__(self, cfg: RNNPBConfig, sequences, names=None, device: str | torch.device = "cpu", base=None):
+        """base: a TrainedRNNPB (GRU) whose primitives are the first len(base.names) sequences: training
+        starts from its weights and PBs instead of from scratch (`extend`)."""
         if cfg.num_threads > 0:
             torch.set_num_threads(cfg.num_threads)  # tiny matrices: threading only adds overhead
         self.cfg, self.device = cfg, torch.device(device)
@@ -119,19 +122,44 @@ class Trainer:
         self.u = (torch.randn(K, 1, cfg.n_pb, generator=self.gen, dtype=self.dtype) * cfg.pb_init_std
                   ).expand(K, S_u, cfg.n_pb).clone().to(self.device)  # (K,S|1,P), constant over t at start
         self.du = torch.zeros_like(self.u)
+        if base is not None:
+            self._start_from(base)
         if self.gru:  # Adam on the weights and on the PB (docs/rnnpb.md); loss weighted per primitive and joint
             self.u.requires_grad_(True)
             self.params = list(self.model.parameters())
-            self.opt = torch.optim.Adam([{"params": self.params, "lr": cfg.gru_lr}, {"params": [self.u], "lr": cfg.pb_lr}])
+            # foreach: one multi-tensor update instead of one per parameter (same numbers, ~5 % of an iteration)
+            self.opt = torch.optim.Adam([{"params": self.params, "lr": cfg.gru_lr}, {"params": [self.u], "lr": cfg.pb_lr}],
+                                        foreach=True)
             w = gru.loss_weights(self.X, self.lengths, cfg.gru_loss_floor)  # (K,N)
             self.wmask = (self.mask[..., None] * w[:, None, :] / self.mask.sum()).transpose(0, 1).contiguous()
             self.var_t, self.var_w = gru.variance_targets(self.X, self.lengths)
+            self.ws, self.ws_score = gru.Workspace(), gru.Workspace()  # BPTT's buffers, made once (gru.Workspace)
         else:
             self.params = [getattr(self.model, n) for n in PARAM_NAMES if getattr(self.model, n).requires_grad]
             self.opt = torch.optim.Adam(self.params, lr=cfg.adam_lr) if cfg.optimizer == "adam" else None
         self.iteration = 0
         self.curve: list[tuple[int, float]] = []
         self.best: dict | None = None  # closed-loop selection (gru_select_every): score, iteration, weights, u
+
+    @torch.no_grad()
+    def _start_from(self, base) -> None:
+        """Weights and the old primitives' PBs from the trained model `base` (the new ones keep the
+        random start near the centre of the PB space, away from the learned corners)."""
+        c, bc = self.cfg, base.cfg
+        if not self.gru or bc.cell != "gru":
+            raise RNNPBError("only a GRU model (cell 'gru') can be taught more primitives; retrain the others")
+        shape = ("n_in", "gru_hidden", "n_pb", "alpha_pb", "dtype")
+        diff = [f"{f} {getattr(bc, f)} vs {getattr(c, f)}" for f in shape if getattr(bc, f) != getattr(c, f)]
+        if diff:
+            raise RNNPBError(f"the model's network differs from the config: {', '.join(diff)}")
+        k_old = len(base.names)
+        if k_old >= self.X.shape[0] or list(self.names[:k_old]) != list(base.names):
+            raise RNNPBError("the model's primitives must come first, in order, followed by at least one new one")
+        mean, scale = self.model.x_mean.clone(), self.model.x_scale.clone()
+        self.model.load_state_dict({k: v.to(self.device, self.dtype) for k, v in base.model.state_dict().items()})
+        self.model.renormalize(mean, scale)
+        pb = base.pb.to(self.device, self.dtype).clamp(1e-4, 1 - 1e-4)
+        self.u[:k_old] = (torch.log(pb / (1 - pb)) / c.alpha_pb)[:, None, :]  # eq. (1) inverted
 
     # -- schedules ------------------------------------------------------------
     def teacher_ratio(self, it: int) -> float:
@@ -214,7 +242,7 @@ class Trainer:
             noise = (torch.randn(self.X[:, :-1].shape, generator=self.gen, dtype=self.dtype) * c.gru_noise).to(self.device)
         self.opt.zero_grad(set_to_none=True)
         vl = (c.gru_var_loss, self.var_t, self.var_w) if c.gru_var_loss > 0 else None
-        _, sse_k = gru.bptt(self.model, self.X, self.wmask, self.u, r, noise, var_loss=vl)
+        _, sse_k = gru.bptt(self.model, self.X, self.wmask, self.u, r, noise, var_loss=vl, ws=self.ws)
         rmse = math.sqrt(float(sse_k.sum() / (self.mask.sum() * c.n_in)))
         if not math.isfinite(rmse):
             raise RNNPBError(f"training diverged at iteration {self.iteration} (rmse {rmse})")
@@ -244,15 +272,13 @@ class Trainer:
         and phase / 0.9 (>= 1 on target). Why: at r = 0 the training error can be low while a
         fast oscillation has stopped, and which iteration keeps every primitive moving varies
         (docs/rnnpb.md)."""
-        from palro_svc.jobs.fidelity import PHASE_MIN, VAR_BAND, fidelity
-
         m = self.model
         W4x, W4h, bias, Wo, bo, h0 = gru.effective(m, m.pb_output(self.u.reshape(self.u.shape[0], -1)))
         N = self.X.shape[2]
         lo, hi, names = np.zeros(N), np.ones(N), [str(j) for j in range(N)]
         n_ok, margin = 0, math.inf
         for r in (0.0, 0.3):
-            Y = gru.forward(W4x, W4h, bias, Wo, bo, h0, self.X, r)[4]  # (S,K,N)
+            Y = gru.forward(W4x, W4h, bias, Wo, bo, h0, self.X, r, ws=self.ws_score)[4]  # (S,K,N)
             for k, n in enumerate(self.lengths.tolist()):
                 x = self.X[k, :n].cpu().numpy()
                 g = np.concatenate([x[:1], Y[: n - 1, k].cpu().numpy()])
@@ -339,3 +365,29 @@ class Trainer:
             "model": {n: t.to(self.device) for n, t in b["model"].items()}, "u": b["u"].to(self.device)}
         self.curve = [(int(i), float(r)) for i, r in sd["curve"]]
         self.names = list(sd["names"])
+
+
+def extend(base, sequences, names, max_iters: int | None = None, cfg: RNNPBConfig | None = None,
+           **overrides) -> Trainer:
+    """A Trainer that teaches the trained GRU model `base` new primitives (docs/rnnpb.md,
+    "Adding primitives"): the new takes (scaled, one per primitive) are trained together with the
+    model's own takes (which it carries), starting from its weights and PBs, for
+    INCREMENTAL_FRACTION of the iterations a training of all of them from scratch would take
+    (`sized_for`), unless max_iters is given. The closed-loop selection scores every primitive, old
+    and new, so the stored weights are the latest snapshot with the most of all of them on target.
+    cfg: the whole config instead (a resumed job's)."""
+    if base.takes is None:
+        raise RNNPBError("the model does not carry its takes (it was trained before models stored them): "
+                         "train it again from its takes")
+    names = list(names)
+    if len(names) != len(sequences) or not names:
+        raise RNNPBError("give one name per new take, and at least one take")
+    clash = sorted(set(names) & set(base.names))
+    if clash or len(set(names)) != len(names):
+        raise RNNPBError(f"the model already has a primitive named {', '.join(clash) or 'twice'}: name the new take otherwise")
+    old = [t.to(torch.float64).numpy() for t in base.takes]
+    K = len(old) + len(names)
+    if cfg is None:
+        iters = max_iters or max(1, round(INCREMENTAL_FRACTION * sized_for(K)["max_iters"]))
+        cfg = make_config(dataclasses.asdict(base.cfg), **{"max_iters": iters, **overrides})
+    return Trainer(cfg, old + list(sequences), list(base.names) + names, base=base)

@@ -70,6 +70,8 @@ class NodeConfig:
     speed: float = 1.0
     # Control period for backends without a physics step (hardware), Hz.
     control_hz: float = 200.0
+    # The entry of bus.SERVICES it runs as: its ACL role and liveliness name
+    # (an emulator and a hardware adapter are the same service to the bus).
     service: str = "sim"
     initial_mode: str = "hold"
     # Stop after this much robot time (0: run until stopped); for benchmarks.
@@ -349,24 +351,27 @@ class RobotNode:
         )
 
     # -- main loop ---------------------------------------------------------
-    def run(self, session, stop: threading.Event) -> None:
+    def declare(self, ctx: bus.ServiceContext) -> bus.service.Body:
+        """The robot's keys (the service's setup); returns the control loop."""
         # A target handed over by zenoh's thread must not wait out Python's
         # default 5 ms GIL switch interval behind this loop.
         sys.setswitchinterval(0.0005)
         k = self.keys
-        pub_state = bus.publisher(session, k.state, robot_pb2.JointState, bus.STATE)
-        pub_status = bus.publisher(session, k.status, robot_pb2.RobotStatus, bus.STATUS)
-        handles = [
-            bus.subscribe(session, k.target, robot_pb2.JointTarget, self._on_target, self.refusals),
-            bus.serve(session, k.description, common_pb2.Empty, self._handle_description),
-            bus.serve(session, k.mode_get, common_pb2.Empty, self._handle_mode_get),
-            bus.serve(session, k.mode_set, robot_pb2.ModeRequest, self._handle_mode_set, self.refusals),
-            bus.serve(session, k.render, robot_pb2.RenderRequest, self._handle_render, self.refusals, worker=True),
-        ]
+        self.refusals = ctx.refusals
+        pub_state = ctx.publisher(k.state, robot_pb2.JointState, bus.STATE)
+        pub_status = ctx.publisher(k.status, robot_pb2.RobotStatus, bus.STATUS)
+        ctx.subscribe(k.target, robot_pb2.JointTarget, self._on_target)
+        ctx.serve(k.description, common_pb2.Empty, self._handle_description)
+        # The contract: mode/get ignores its payload, whatever it is.
+        ctx.serve(k.mode_get, None, self._handle_mode_get)
+        ctx.serve(k.mode_set, robot_pb2.ModeRequest, self._handle_mode_set)
+        ctx.serve(k.render, robot_pb2.RenderRequest, self._handle_render, worker=True)
         if self.backend.supports("set_guide"):
-            handles.append(bus.subscribe(session, k.teach_guide, robot_pb2.JointTarget, self._on_guide, self.refusals))
-        token = bus.declare_alive(session, k.alive(self.config.service))
+            ctx.subscribe(k.teach_guide, robot_pb2.JointTarget, self._on_guide)
+        return lambda stop: self._loop(pub_state, pub_status, stop)
 
+    def _loop(self, pub_state, pub_status, stop: threading.Event) -> None:
+        k = self.keys
         with self._lock:
             start = self.backend.read()
             self.filter.reset(start.position)
@@ -413,9 +418,6 @@ class RobotNode:
         finally:
             with self._lock:
                 self._running = False
-            token.undeclare()
-            for h in handles:
-                h.undeclare()
             log.info(
                 "robot %s stopping: %.1f s robot time, %d targets accepted, %d refused",
                 k.robot, self.t, self.accepted, self.refusals.total,
@@ -425,5 +427,4 @@ class RobotNode:
 def run(backend: RobotBackend, bus_config: bus.BusConfig, config: NodeConfig, stop: threading.Event) -> None:
     """Serve `backend` on the bus until `stop` is set (or `duration_s` passes)."""
     node = RobotNode(backend, RobotKeys(bus_config.robot), config)
-    with bus.open_session(bus_config) as session:
-        node.run(session, stop)
+    bus.run_service(config.service, bus_config, node.declare, stop)

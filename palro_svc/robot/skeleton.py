@@ -9,7 +9,7 @@ Two uses:
 
       from palro_svc import bus
       from palro_svc.robot import node
-      node.run(MyBackend(...), bus.BusConfig.from_env(), node.NodeConfig(service="myrobot"), stop)
+      node.run(MyBackend(...), bus.BusConfig.from_env(), node.NodeConfig(), stop)
 
 - **A fast stand-in for tests** (`palro sim --backend skeleton`): every joint
   is an ideal position servo with a first-order lag, bounded by the joint's

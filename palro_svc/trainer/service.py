@@ -211,6 +211,10 @@ class TrainerService:
     def handle_train(self, req: trainer_pb2.TrainRequest) -> trainer_pb2.JobStatus:
         from palro_svc.rnnpb.config import config_from_preset
 
+        base = self._base_model(req.from_model) if req.from_model else None
+        if base is not None:  # the model fixes what the new takes are learned as
+            req.preset, req.optimizer = base.info.preset or "exp1", base.info.optimizer or "adam"
+            req.joints[:] = list(base.info.joint_names)
         preset = req.preset or "exp1"
         if preset not in PRESET_JOINTS:
             raise BadRequest(f"unknown preset {preset!r}: use exp1 or exp2")
@@ -223,8 +227,7 @@ class TrainerService:
             raise BadRequest("a take is named twice")
         if req.primitive_names and len(req.primitive_names) != len(req.takes):
             raise BadRequest("give one primitive name per take, or none")
-        iterations = req.iterations or config_from_preset(preset).max_iters
-        if not 1 <= iterations <= MAX_ITERATIONS:
+        if not 1 <= (req.iterations or 1) <= MAX_ITERATIONS:
             raise BadRequest(f"iterations must be within 1..{MAX_ITERATIONS}")
         device = req.device or "cpu"
         if device.startswith("cuda") and not torch.cuda.is_available():
@@ -237,14 +240,20 @@ class TrainerService:
             raise BadRequest(f"overrides are not JSON: {exc}") from None
         if not isinstance(overrides, dict):
             raise BadRequest("overrides must be a JSON object")
+        k_all = len(req.takes) + (len(base.info.primitives) if base is not None else 0)
+        gru = base is not None or overrides.get("cell", "elman" if optimizer == "paper" else "gru") == "gru"
+        iterations = req.iterations or self._default_iterations(preset, k_all, base is not None, gru)
         robot_id = req.robot or self.config.robot
         robot = fetch_robot(self.session, robot_id)
         joints = list(req.joints) or PRESET_JOINTS[preset] or list(robot.names)
         robot.indices(joints)  # unknown joint names are refused here
-        cfg = config_from_preset(
-            preset, optimizer=optimizer, max_iters=iterations, seed=int(req.seed),
-            n_in=len(joints), **overrides,
-        )
+        if base is not None:  # the base's network and recipe, trained for the incremental length
+            cfg = _extension_config(base.net.cfg, iterations, overrides)
+        else:
+            cfg = config_from_preset(
+                preset, optimizer=optimizer, max_iters=iterations, seed=int(req.seed),
+                n_in=len(joints), primitives=len(req.takes), **overrides,
+            )
         takes = []
         for name in req.takes:
             try:
@@ -253,30 +262,85 @@ class TrainerService:
                 raise NotFound(f"take {name!r}: {exc}") from None
         sequences, starts, scaling = prepare(takes, robot, joints, step_s=0.1)
         names = list(req.primitive_names) or list(req.takes)
+        fingerprint = take_fingerprint(takes)
+        all_names, all_seqs = names, sequences
+        if base is not None:
+            base_names = [p.name for p in base.info.primitives]
+            clash = sorted(set(names) & set(base_names))
+            if clash:
+                raise BadRequest(f"model {base.info.model_id} already has a primitive {', '.join(clash)}: "
+                                 "name the new one with --primitive")
+            if base.net.scaling is not None and base.net.scaling.to_dict() != scaling.to_dict():
+                raise BadRequest(f"the joint limits of robot {robot_id!r} differ from those model "
+                                 f"{base.info.model_id} was trained with")
+            all_names = base_names + names
+            all_seqs = [t.double().numpy() for t in base.net.takes] + list(sequences)
+            fingerprint = hashlib.sha256((base.info.take_fingerprint + fingerprint).encode()).hexdigest()
+        from palro_svc.rnnpb.recognize import alike_takes
+
+        warnings = [f"takes {a} and {b} are alike (distance {d:.2f} < 0.25): their PBs may not tell them apart"
+                    for a, b, d in alike_takes(all_seqs, all_names)]
+        for w in warnings:
+            log.warning("%s", w)
         # The job on disk carries everything it needs: no refetch on resume.
         stored = trainer_pb2.TrainRequest()
         stored.CopyFrom(req)
         stored.preset, stored.optimizer, stored.iterations = preset, optimizer, iterations
         stored.robot, stored.device = robot_id, device
         stored.joints[:] = joints
-        stored.primitive_names[:] = names
+        stored.primitive_names[:] = all_names
         data = {
             "config": __import__("dataclasses").asdict(cfg),
             "sequences": [torch.tensor(x) for x in sequences],
             "starts": [torch.tensor(x) for x in starts],
             "scaling": scaling.to_dict(),
-            "fingerprint": take_fingerprint(takes),
+            "fingerprint": fingerprint,
+            "warnings": warnings,
         }
+        if base is not None:  # the job carries the model it extends: a resume needs nothing else
+            stored.from_model = base.info.model_id
+            stored.takes[:] = [p.take for p in base.info.primitives] + list(req.takes)
+            stored.name = req.name or base.info.name
+            data["base_model"] = torch.frombuffer(bytearray(base.blob), dtype=torch.uint8)
+            data["starts"] = [torch.tensor(list(p.start)) for p in base.info.primitives] + data["starts"]
         with self._lock:
             ids = self._job_ids()
             job_id = f"j{(int(ids[-1][1:]) + 1) if ids else 1:04d}"
             JobDir(self.jobs_root, job_id).write_request(stored, data)
         st = trainer_pb2.JobStatus(job_id=job_id, state="queued", iterations=iterations,
-                                   takes=list(req.takes), preset=preset, optimizer=optimizer)
+                                   takes=list(req.takes), preset=preset, optimizer=optimizer, warnings=warnings,
+                                   from_model=stored.from_model)
         self._set(st)
         self._queue.put(job_id)
-        log.info("job %s queued: %s on %s, %d iterations", job_id, preset, ", ".join(req.takes), iterations)
+        log.info("job %s queued: %s on %s, %d iterations%s", job_id, preset, ", ".join(req.takes), iterations,
+                 f", adding to {stored.from_model}" if stored.from_model else "")
         return st
+
+    def _base_model(self, model_id: str) -> "_Base":
+        from palro_svc.rnnpb.errors import RNNPBError
+        from palro_svc.rnnpb.store_format import TrainedRNNPB
+
+        blob = self.models.get(model_id)  # NotFound names the models there are
+        try:
+            net = TrainedRNNPB.from_bytes(blob.data)
+        except RNNPBError as exc:
+            raise BadRequest(f"model {blob.info.model_id}: {exc}") from None
+        if net.cfg.cell != "gru":
+            raise BadRequest(f"model {blob.info.model_id} is an Elman network: only GRU models learn more "
+                             "primitives; train all the takes together instead")
+        if net.takes is None:
+            raise BadRequest(f"model {blob.info.model_id} does not carry its takes (trained before models stored "
+                             "them): train all the takes together instead")
+        return _Base(blob.info, net, blob.data)
+
+    @staticmethod
+    def _default_iterations(preset: str, k: int, extend: bool, gru: bool) -> int:
+        from palro_svc.rnnpb.config import INCREMENTAL_FRACTION, config_from_preset, sized_for
+
+        if gru and (preset == "exp1" or extend):  # the sizing rule (docs/rnnpb.md); exp2 keeps its length
+            full = sized_for(k)["max_iters"]
+            return max(1, round(INCREMENTAL_FRACTION * full)) if extend else full
+        return config_from_preset(preset).max_iters
 
     def _find(self, job_id: str) -> trainer_pb2.JobStatus:
         with self._lock:
@@ -341,7 +405,14 @@ class TrainerService:
         req, data = jd.request(), jd.data()
         cfg = stored_config(data["config"])  # a job queued before the GRU cell existed trains as it was asked
         sequences = [t.numpy() for t in data["sequences"]]
-        trainer = Trainer(cfg, sequences, names=list(req.primitive_names), device=req.device or "cpu")
+        if "base_model" in data:  # teaching a trained model more primitives
+            from palro_svc.rnnpb.store_format import TrainedRNNPB
+            from palro_svc.rnnpb.train import extend
+
+            base = TrainedRNNPB.from_bytes(data["base_model"].numpy().tobytes())
+            trainer = extend(base, sequences, list(req.primitive_names)[len(base.names):], cfg=cfg)
+        else:
+            trainer = Trainer(cfg, sequences, names=list(req.primitive_names), device=req.device or "cpu")
         st = trainer_pb2.JobStatus()
         st.CopyFrom(self._find(job_id))
         ckpt = jd.checkpoint()
@@ -350,10 +421,12 @@ class TrainerService:
             st.resumed_from = trainer.iteration
             log.info("job %s resumes at iteration %d", job_id, trainer.iteration)
         st.state = "running"
+        st.warnings[:] = list(data.get("warnings", []))
         self._set(st)
         t0 = time.monotonic()
         start_iter = trainer.iteration
         last_ckpt = last_pub = t0
+        export_s = _export_estimate(trainer)
         rmse = float("nan")
         while trainer.iteration < req.iterations:
             if stop.is_set():
@@ -375,7 +448,9 @@ class TrainerService:
             if now - last_pub >= 1.0 / self.config.progress_hz:
                 done = it - start_iter
                 st.iteration, st.rmse, st.elapsed_s = it, rmse, now - t0
-                st.eta_s = (now - t0) / max(done, 1) * (req.iterations - it)
+                st.eta_s = (now - t0) / max(done, 1) * (req.iterations - it) + export_s
+                if not st.expected_s and done >= 20 and now - t0 >= 0.5:  # the pace of the first iterations
+                    st.expected_s = (now - t0) / done * (req.iterations - start_iter) + export_s
                 self._set(st, persist=False)
                 last_pub = now
             if now - last_ckpt >= self.config.checkpoint_s:
@@ -396,11 +471,14 @@ class TrainerService:
 
         tm = trainer.export(scaling=scaling)
         seqs = trainer.sequences()
-        cal = tm.calibration
-        if cal.get("cal_confusions", 0) > 0 or cal.get("min_pb_gap", 1.0) < 0.05:
-            log.warning("model for %s: two primitives have close PB vectors (gap %.3f, %d calibration variants "
-                        "named as another primitive): recognition may confuse them", ", ".join(tm.names),
-                        cal.get("min_pb_gap", float("nan")), int(cal.get("cal_confusions", 0)))
+        from palro_svc.rnnpb.recognize import close_pbs
+
+        for a, b, d in close_pbs(tm):
+            log.warning("model for %s: %s and %s have close PB vectors (%.3f): recognition may confuse them",
+                        ", ".join(tm.names), a, b, d)
+        if tm.calibration.get("cal_confusions", 0) > 0:
+            log.warning("model for %s: %d calibration variants named as another primitive", ", ".join(tm.names),
+                        int(tm.calibration["cal_confusions"]))
         prims = []
         for k, name in enumerate(tm.names):
             prims.append(trainer_pb2.Primitive(
@@ -418,6 +496,39 @@ class TrainerService:
             seed=req.seed, config_json=json.dumps(data["config"], sort_keys=True),
         )
         return self.models.put(info, tm.to_bytes())
+
+
+@dataclass
+class _Base:
+    """A stored model that a job teaches more primitives."""
+    info: trainer_pb2.ModelInfo
+    net: object  # TrainedRNNPB
+    blob: bytes
+
+
+def _extension_config(base_cfg, iterations: int, overrides: dict):
+    from palro_svc.rnnpb.config import make_config
+    from palro_svc.rnnpb.errors import RNNPBError
+
+    try:
+        return make_config(__import__("dataclasses").asdict(base_cfg), **{"max_iters": iterations, **overrides})
+    except RNNPBError as exc:
+        raise BadRequest(str(exc)) from None
+
+
+def _export_estimate(trainer) -> float:
+    """Seconds the end of a job takes (calibration runs recognition on about 6 variants of
+    every take): timed on one batched recognition pass, three passes per variant."""
+    from palro_svc.rnnpb import gru
+
+    if not trainer.gru:
+        return 0.0
+    K = trainer.X.shape[0]
+    t0 = time.perf_counter()
+    with torch.no_grad():
+        pbo = torch.rand(81 + K, trainer.cfg.n_pb, dtype=trainer.dtype, device=trainer.device)
+        gru.one_step_sse(trainer.model, trainer.X[0], pbo)
+    return 3 * 6 * K * (time.perf_counter() - t0)
 
 
 def run(bus_config: bus.BusConfig, config: TrainerConfig, stop: threading.Event) -> None:

@@ -7,6 +7,7 @@ float32 mono blocks at that rate.
 from __future__ import annotations
 
 import queue
+import time
 import wave
 from pathlib import Path
 from typing import Iterator
@@ -38,32 +39,83 @@ def resample(x: np.ndarray, rate_in: int, rate_out: int) -> np.ndarray:
     return (np.fft.irfft(spec, n_out) * (n_out / len(x))).astype(np.float32)
 
 
-def read_wav(path: Path) -> np.ndarray:
-    """A WAV file (PCM 8/16/24/32-bit, any rate, any channels) as float32 mono at 16 kHz."""
-    path = Path(path)
-    if not path.is_file():
-        raise NotFound(f"no such file: {path}")
-    try:
-        with wave.open(str(path)) as w:
-            rate, width, channels = w.getframerate(), w.getsampwidth(), w.getnchannels()
-            raw = w.readframes(w.getnframes())
-    except (wave.Error, EOFError) as exc:
-        raise BadRequest(f"{path}: not a PCM WAV file ({exc})") from exc
-    if width == 1:
+# WAVE format tags (mmreg.h): plain PCM, IEEE float, and the extensible
+# header whose sub-format GUID starts with one of the two.
+_WAVE_PCM, _WAVE_FLOAT, _WAVE_EXTENSIBLE = 0x0001, 0x0003, 0xFFFE
+
+
+def _chunks(data: bytes):
+    """(id, payload) of each RIFF chunk. A size past the end (a streaming
+    writer's 0xFFFFFFFF, a recording cut short) is clamped to what is there."""
+    pos = 12
+    while pos + 8 <= len(data):
+        cid, size = data[pos:pos + 4], int.from_bytes(data[pos + 4:pos + 8], "little")
+        yield cid, data[pos + 8:min(len(data), pos + 8 + size)]
+        pos += 8 + size + (size & 1)   # chunks are word-aligned
+
+
+def decode_wav(data: bytes, name: str = "WAV") -> tuple[np.ndarray, int]:
+    """The samples of a RIFF/WAVE file as float32 (frames, channels) in [-1, 1], and its rate.
+
+    Integer PCM of 8 (unsigned), 16, 24 and 32 bits, IEEE float of 32 and 64
+    bits, plain or WAVE_FORMAT_EXTENSIBLE headers, any rate and channels."""
+    if len(data) < 12 or data[:4] not in (b"RIFF", b"RF64") or data[8:12] != b"WAVE":
+        raise BadRequest(f"{name}: not a WAV file (no RIFF/WAVE header)")
+    fmt = raw = None
+    for cid, payload in _chunks(data):
+        if cid == b"fmt " and fmt is None:
+            fmt = payload
+        elif cid == b"data" and raw is None:
+            raw = payload
+    if fmt is None or len(fmt) < 16:
+        raise BadRequest(f"{name}: not a PCM WAV file (no format chunk)")
+    if raw is None:
+        raise BadRequest(f"{name}: not a PCM WAV file (no data chunk)")
+    tag = int.from_bytes(fmt[0:2], "little")
+    channels = int.from_bytes(fmt[2:4], "little")
+    rate = int.from_bytes(fmt[4:8], "little")
+    align = int.from_bytes(fmt[12:14], "little")
+    bits = int.from_bytes(fmt[14:16], "little")
+    if tag == _WAVE_EXTENSIBLE:
+        if len(fmt) < 40:
+            raise BadRequest(f"{name}: not a PCM WAV file (extensible header too short)")
+        tag = int.from_bytes(fmt[24:26], "little")   # the sub-format GUID's first two bytes
+    if tag not in (_WAVE_PCM, _WAVE_FLOAT):
+        raise BadRequest(f"{name}: not a PCM WAV file (format {tag:#06x}: compressed audio is not read)")
+    if channels < 1 or rate < 1000 or rate > 384000:
+        raise BadRequest(f"{name}: not a usable WAV file ({channels} channels at {rate} Hz)")
+    # The container's sample size is the block alignment per channel; `bits`
+    # may be fewer (20-bit audio in 24-bit containers), left-justified.
+    width = align // channels if align >= channels else (bits + 7) // 8
+    n = len(raw) // (width * channels)
+    raw = raw[:n * width * channels]
+    if tag == _WAVE_FLOAT:
+        if width not in (4, 8):
+            raise BadRequest(f"{name}: {8 * width}-bit float samples are not supported")
+        x = np.frombuffer(raw, "<f4" if width == 4 else "<f8").astype(np.float32)
+        x = np.nan_to_num(np.clip(x, -1.0, 1.0))
+    elif width == 1:
         x = (np.frombuffer(raw, np.uint8).astype(np.float32) - 128) / 128
     elif width == 2:
         x = np.frombuffer(raw, "<i2").astype(np.float32) / 32768
     elif width == 3:
-        b = np.frombuffer(raw, np.uint8).reshape(-1, 3)
-        v = (b[:, 0].astype(np.int32) | (b[:, 1].astype(np.int32) << 8) | (b[:, 2].astype(np.int32) << 16))
+        b = np.frombuffer(raw, np.uint8).reshape(-1, 3).astype(np.int32)
+        v = b[:, 0] | (b[:, 1] << 8) | (b[:, 2] << 16)
         x = (np.where(v >= 1 << 23, v - (1 << 24), v) / float(1 << 23)).astype(np.float32)
     elif width == 4:
-        x = np.frombuffer(raw, "<i4").astype(np.float32) / 2**31
+        x = (np.frombuffer(raw, "<i4").astype(np.float64) / 2**31).astype(np.float32)
     else:
-        raise BadRequest(f"{path}: {8 * width}-bit samples are not supported")
-    if channels > 1:
-        x = x[: len(x) - len(x) % channels].reshape(-1, channels).mean(axis=1)
-    return resample(x, rate, RATE)
+        raise BadRequest(f"{name}: {8 * width}-bit samples are not supported")
+    return x.reshape(-1, channels), rate
+
+
+def read_wav(path: Path) -> np.ndarray:
+    """A WAV file (see `decode_wav`) as float32 mono at 16 kHz."""
+    path = Path(path)
+    if not path.is_file():
+        raise NotFound(f"no such file: {path}")
+    x, rate = decode_wav(path.read_bytes(), str(path))
+    return resample(x.mean(axis=1), rate, RATE)
 
 
 def wav_bytes(x: np.ndarray, rate: int = RATE) -> bytes:
@@ -142,7 +194,7 @@ class Microphone:
         if not inputs:
             raise NotFound(f"no microphone found; {NO_MIC_HINT}")
         self.device, self.block = device, block
-        self.blocks: queue.Queue[np.ndarray] = queue.Queue(maxsize=1000)
+        self.blocks: queue.Queue[tuple[np.ndarray, int]] = queue.Queue(maxsize=1000)
         self.stream = None
         self.overruns = 0
 
@@ -151,7 +203,9 @@ class Microphone:
             if status:
                 self.overruns += 1
             try:
-                self.blocks.put_nowait(data[:, 0].copy())
+                # Stamped on arrival, in the wall clock: the stream's own
+                # clock (sample count, ADC time) is another clock.
+                self.blocks.put_nowait((data[:, 0].copy(), time.time_ns()))
             except queue.Full:
                 self.overruns += 1
 
@@ -168,7 +222,8 @@ class Microphone:
             self.stream.stop()
             self.stream.close()
 
-    def read(self, timeout: float = 0.5) -> np.ndarray | None:
+    def read(self, timeout: float = 0.5) -> tuple[np.ndarray, int] | None:
+        """The next block and the wall time (ns) it arrived, or None."""
         try:
             return self.blocks.get(timeout=timeout)
         except queue.Empty:

@@ -28,7 +28,7 @@ import numpy as np
 from palro.v1 import coordinator_pb2, generator_pb2, voice_pb2
 from palro_svc import bus
 from palro_svc.bus.keys import RobotKeys
-from palro_svc.coordinator.qlearning import QConfig, q_update, select_action
+from palro_svc.coordinator.qlearning import QConfig, QTable, StateDesign, TrialStepper
 from palro_svc.errors import BadRequest, PalroError
 from palro_svc.store_io import atomic_write_text
 
@@ -164,7 +164,11 @@ def learn(session, cfg: InstructConfig, stop: threading.Event, instructor: Simul
     cfg.q.validate()
     if len(cfg.actions) < 2:
         raise BadRequest("need at least 2 primitives to choose from")
-    q = np.zeros((len(cfg.instructions), len(cfg.actions)))   # Step 1: Q = 0
+    # Step 1: Q = 0 over instructions × primitives. One instruction is a
+    # trial of one step, so every step is terminal (a design of length 1).
+    table = QTable.zeros(cfg.instructions, cfg.actions)
+    q = table.q
+    one_step = StateDesign("position", 1, cfg.actions)
     rng = np.random.default_rng(cfg.q.seed)
     inbox = BusInbox(session, cfg.bus.robot)
     history: list[TrialRecord] = []
@@ -184,16 +188,15 @@ def learn(session, cfg: InstructConfig, stop: threading.Event, instructor: Simul
             if heard not in cfg.instructions:
                 log.info("ignored instruction %r: not one of this task's", heard)
                 continue
-            s = cfg.instructions.index(heard)
-            # Step 3: ε-greedy over the primitives' PB vectors.
-            explore_draw = q[s].copy()
-            a = select_action(q[s], cfg.q.epsilon, rng)
+            trial = TrialStepper(table, one_step, cfg.q, "continue")
+            # Step 3: ε-greedy over the primitives' PB vectors, in the state heard.
+            step = trial.choose(rng, state=cfg.instructions.index(heard))
+            a, explored = step.action, step.explored
             primitive = cfg.actions[a]
-            explored = not bool(explore_draw[a] == explore_draw.max())
             if cfg.play:
                 _play(session, cfg, primitive)
             inbox.drain_rewards()
-            reward = None
+            reward, good = None, None
             for attempt in range(3):
                 if instructor is not None:
                     # The instructor judges what was asked of it, not what the listener heard.
@@ -204,16 +207,16 @@ def learn(session, cfg: InstructConfig, stop: threading.Event, instructor: Simul
                     # As the coordinator does: the sign is the judgement, R is Table 2's.
                     if not (r.value > 0 or r.value < 0):
                         continue
-                    reward = cfg.q.reward_good if r.value > 0 else cfg.q.reward_bad
+                    good = r.value > 0
+                    reward = cfg.q.reward_good if good else cfg.q.reward_bad
                     break
                 except queue.Empty:
                     if instructor is None:
                         break
                     log.info("the listener did not catch the judgement; saying it again")
             rec = TrialRecord(heard, a, primitive, explored, reward)
-            if reward is not None:
-                # Step 5, eq. (6) with a terminal successor.
-                q_update(q, s, a, reward, None, cfg.q.alpha, cfg.q.gamma)
+            # Step 5, eq. (6) with a terminal successor; no judgement, no update.
+            trial.judged(step, good)
             if instructor is not None:
                 mapping = greedy_mapping(q, cfg.actions, cfg.instructions)
                 rec.greedy_right = all(instructor.judge(k, v) for k, v in mapping.items())

@@ -120,8 +120,15 @@ class Vocabulary:
 
 @dataclass
 class RecognizerConfig:
-    threshold: float = DEFAULT_THRESHOLD
-    """Confidence (0..1) at or above which a phrase is accepted."""
+    threshold: float | None = None
+    """Confidence (0..1) at or above which a phrase is accepted (None: the recogniser's tuned value)."""
+    engine: str = "sphinx"
+    """"sphinx": the pocketsphinx grammar with logistic confidence; "kws":
+    the keyword spotter (palro_svc/voice/kws.py). sphinx stays the default:
+    on an engine neither was tuned on it hears far more (docs/voice.md);
+    an enrolled user (`user`) always gets the keyword spotter."""
+    user: str | None = None
+    """Use this user's enrolled model (`palro listen enroll --user NAME`)."""
     floor: float = 0.003
     """RMS of the noise floor added before decoding (full scale 1.0): about 50 dB under speech."""
     vad_window: float = 0.24
@@ -150,6 +157,13 @@ class Result:
     end_s: float
     frames: int
     features: tuple[float, ...] = ()   # FEATURES of the segment (empty if nothing was heard)
+
+
+def check_threshold(value: float | None, default: float) -> float:
+    t = default if value is None else float(value)
+    if not 0.0 <= t <= 1.0:
+        raise BadRequest(f"threshold must be in [0, 1], not {t}")
+    return t
 
 
 def _model_paths() -> tuple[str, str, str]:
@@ -182,9 +196,9 @@ class Recognizer:
         import pocketsphinx
 
         self.cfg = cfg or RecognizerConfig()
-        if not 0.0 <= self.cfg.threshold <= 1.0:
-            raise BadRequest(f"threshold must be in [0, 1], not {self.cfg.threshold}")
+        self.threshold = check_threshold(self.cfg.threshold, DEFAULT_THRESHOLD)
         self.vocab = vocab.normalised()
+        self.describe = "pocketsphinx en-us, JSGF grammar of the vocabulary + phone-loop ratio and segment-feature rejection"
         if self.cfg.weights is not None and len(self.cfg.weights) != len(FEATURES):
             raise BadRequest(f"{len(FEATURES)} confidence weights expected, not {len(self.cfg.weights)}")
         hmm, dic, phone_lm = _model_paths()
@@ -246,7 +260,7 @@ class Recognizer:
             return Result(heard, "", "", 0.0, -99.0, False, "partial", start_s, end_s, self._frames)
         f = self._features(heard)
         conf = confidence(f, self.cfg.weights, self.cfg.bias)
-        if conf < self.cfg.threshold:
+        if conf < self.threshold:
             return Result(heard, "", "", conf, f[0], False, "low confidence", start_s, end_s, self._frames, f)
         canon = self.vocab.canonical(heard)
         return Result(heard, canon, self.vocab.kind(heard), conf, f[0], True, "", start_s, end_s, self._frames, f)
@@ -290,6 +304,83 @@ class Recognizer:
         return self.finish(0.0, len(x) / RATE)
 
 
+class KwsRecognizer:
+    """The keyword spotter (palro_svc/voice/kws.py) behind the same interface
+    as Recognizer: the segmenter feeds each utterance's speech, `finish`
+    classifies it. Classes of the model outside the vocabulary (the
+    instructor's synonyms when they are not configured) count as
+    "something else"."""
+
+    def __init__(self, vocab: Vocabulary, cfg: RecognizerConfig | None = None, model=None, progress=None):
+        import torch
+
+        from palro_svc.voice import kws
+
+        # One thread: on a loaded two-core machine a second thread makes a
+        # 35 ms decision take 250 ms (measured), and the cores are shared.
+        torch.set_num_threads(1)
+        self.cfg = cfg or RecognizerConfig()
+        self.vocab = vocab.normalised()
+        self.model = model if model is not None else kws.model_for(self.vocab.phrases(), self.cfg.user, progress)
+        self.threshold = check_threshold(self.cfg.threshold, self.model.threshold)
+        phrases = set(self.vocab.phrases())
+        self._active = np.array([c in phrases for c in self.model.classes])
+        who = f", enrolled for {self.cfg.user}" if self.cfg.user else ""
+        self.preroll_s = 0.15
+        self.describe = (f"keyword CRNN on log-mel ({len(self.model.classes) - 1} phrases + something else{who}), "
+                         "pocketsphinx endpointer")
+
+    def begin(self) -> None:
+        self._buf: list[np.ndarray] = []
+        self._frames = 0
+
+    def feed(self, x: np.ndarray) -> None:
+        self._buf.append(np.asarray(x, np.float32))
+        self._frames += len(x)
+
+    def scores(self, x: np.ndarray) -> np.ndarray:
+        """Class probabilities of one utterance, inactive classes folded into "something else"."""
+        from palro_svc.voice import kws
+
+        p = self.model.probs([kws.logmel(kws.level(x))])[0]
+        other = self.model.classes.index(kws.OTHER)
+        q = np.where(self._active, p, 0.0)
+        q[other] = p[~self._active].sum()   # OTHER is never a vocabulary phrase
+        return q
+
+    def finish(self, start_s: float = 0.0, end_s: float = 0.0) -> Result:
+        from palro_svc.voice import kws
+
+        x = np.concatenate(self._buf) if self._buf else np.zeros(0, np.float32)
+        if len(x) < kws.WIN:
+            return Result("", "", "", 0.0, 0.0, False, "no phrase", start_s, end_s, self._frames)
+        q = self.scores(x)
+        i = int(np.argmax(q))
+        conf = float(q[i])
+        heard = self.model.classes[i]
+        if heard == kws.OTHER:
+            return Result("", "", "", conf, conf, False, "something else", start_s, end_s, self._frames, tuple(q))
+        if conf < self.threshold:
+            return Result(heard, "", "", conf, conf, False, "low confidence", start_s, end_s, self._frames, tuple(q))
+        canon = self.vocab.canonical(heard)
+        return Result(heard, canon, self.vocab.kind(heard), conf, conf, True, "", start_s, end_s, self._frames, tuple(q))
+
+    def recognize(self, x: np.ndarray) -> Result:
+        self.begin()
+        self.feed(x)
+        return self.finish(0.0, len(x) / RATE)
+
+
+def make_recognizer(vocab: Vocabulary, cfg: RecognizerConfig | None = None, progress=None):
+    """The recogniser `cfg.engine` names."""
+    cfg = cfg or RecognizerConfig()
+    if cfg.engine == "kws" or cfg.user:
+        return KwsRecognizer(vocab, cfg, progress=progress)
+    if cfg.engine == "sphinx":
+        return Recognizer(vocab, cfg)
+    raise BadRequest(f"unknown recogniser {cfg.engine!r}: use kws or sphinx")
+
+
 class Segmenter:
     """Cuts a 16 kHz stream into utterances and decodes each as it goes.
 
@@ -309,7 +400,29 @@ class Segmenter:
         self._start = 0.0
         self._utt_samples = 0
         self.fed = 0          # samples pushed so far
+        # The last 2 s of input: the endpointer starts an utterance at its
+        # first speech frame, and a recogniser with `preroll_s` (the keyword
+        # spotter, trained on clips with silence before the speech) gets that
+        # much of what came before it too.
+        self._history: list[np.ndarray] = []
+        self._keep = int(2.0 * RATE / self.frame)
         self._lock = threading.Lock()
+
+    @property
+    def pushed(self) -> int:
+        """Samples pushed so far, the part frame not yet processed included."""
+        return self.fed + len(self._pending)
+
+    def _feed_preroll(self) -> None:
+        pre = int(getattr(self.rec, "preroll_s", 0.0) * RATE)
+        if pre <= 0 or not self._history:
+            return
+        hist = np.concatenate(self._history)
+        first = self.fed - len(hist)                 # stream index of hist[0]
+        s0 = int(round(self._start * RATE)) - first
+        lo = max(0, s0 - pre)
+        if 0 < s0 <= len(hist):
+            self.rec.feed(hist[lo:s0])
 
     def _pcm(self, x: np.ndarray) -> bytes:
         return to_pcm16(x).tobytes()
@@ -322,6 +435,9 @@ class Segmenter:
         for i in range(0, n, self.frame):
             frame = x[i:i + self.frame]
             self.fed += len(frame)
+            self._history.append(frame)
+            if len(self._history) > self._keep:
+                del self._history[0]
             speech = self.ep.process(self._pcm(frame))
             out += self._after(speech)
         return out
@@ -334,6 +450,7 @@ class Segmenter:
                 self._start = self.ep.speech_start
                 self._utt_samples = 0
                 self.rec.begin()
+                self._feed_preroll()
             samples = np.frombuffer(speech, "<i2").astype(np.float32) / 32768.0
             self.rec.feed(samples)
             self._utt_samples += len(samples)

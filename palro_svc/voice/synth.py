@@ -1,75 +1,86 @@
 """Synthetic speech and noise: the simulated instructor's voice and the bench's speech set.
 
-Speech comes from the espeak-ng program (apt-get install espeak-ng; CI and
-the Docker image install it), so no recording is committed and a fresh
-machine can make the same set. The pip-installable eSpeak NG library
-(`espeakng-loader`) is not wired in yet.
+Speech comes from Debian's synthesisers — espeak-ng (formant synthesis, many
+voices and variants), flite and festival (voices built from recordings of
+real speakers) — so no recording is committed and a fresh machine can make
+the same sets.
 """
 
 from __future__ import annotations
 
-import io
 import shutil
 import subprocess
-import wave
+import tempfile
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from palro_svc.errors import BadRequest, NotFound
-from palro_svc.voice.audio import RATE, resample
+from palro_svc.voice.audio import RATE, decode_wav, resample
 
-# A voice of the set: espeak-ng voice name (with an optional +variant), words
-# per minute, pitch 0-99.
+# A voice of the set: a synthesiser ("espeak-ng", "flite" or "festival"),
+# its voice name (espeak-ng: with an optional +variant), words per minute
+# and pitch 0-99 (espeak-ng only; the others are sped up by stretching their
+# durations and keep their own pitch).
 @dataclass(frozen=True)
 class Voice:
     name: str
     speed: int = 160
     pitch: int = 50
+    engine: str = "espeak-ng"
 
     @property
     def label(self) -> str:
-        return f"{self.name}-s{self.speed}-p{self.pitch}"
+        prefix = "" if self.engine == "espeak-ng" else f"{self.engine}:"
+        return f"{prefix}{self.name}-s{self.speed}-p{self.pitch}"
+
+
+ENGINES = ("espeak-ng", "flite", "festival")
+_EXE = {"espeak-ng": "espeak-ng", "flite": "flite", "festival": "text2wave"}
+_APT = {"espeak-ng": "espeak-ng", "flite": "flite", "festival": "festival festvox-kallpc16k"}
 
 
 def espeak_available() -> bool:
     return shutil.which("espeak-ng") is not None
 
 
-def speak(text: str, voice: Voice = Voice("en-us")) -> np.ndarray:
-    """`text` spoken by espeak-ng, as float32 samples at 16 kHz in [-1, 1]."""
-    exe = shutil.which("espeak-ng")
+def engine_available(engine: str) -> bool:
+    return shutil.which(_EXE[engine]) is not None
+
+
+def _exe(engine: str) -> str:
+    if engine not in _EXE:
+        raise BadRequest(f"unknown synthesiser {engine!r}: use one of {', '.join(ENGINES)}")
+    exe = shutil.which(_EXE[engine])
     if exe is None:
-        raise NotFound("espeak-ng is not installed (apt-get install espeak-ng): it synthesises the test speech")
+        raise NotFound(f"{engine} is not installed (apt-get install {_APT[engine]}): it synthesises the training speech")
+    return exe
+
+
+def speak(text: str, voice: Voice = Voice("en-us")) -> np.ndarray:
+    """`text` spoken by the voice's synthesiser, as float32 samples at 16 kHz in [-1, 1]."""
+    exe = _exe(voice.engine)
     if not text.strip():
         raise BadRequest("nothing to say")
-    proc = subprocess.run(
-        [exe, "-v", voice.name, "-s", str(voice.speed), "-p", str(voice.pitch), "--stdout", text],
-        capture_output=True, timeout=30,
-    )
-    if proc.returncode != 0 or not proc.stdout:
-        raise BadRequest(f"espeak-ng failed for voice {voice.name!r}: {proc.stderr.decode(errors='replace').strip()}")
-    with wave.open(io.BytesIO(_fix_stream_header(proc.stdout))) as w:
-        rate = w.getframerate()
-        pcm = np.frombuffer(w.readframes(w.getnframes()), dtype="<i2")
-    return resample(pcm.astype(np.float32) / 32768.0, rate, RATE)
-
-
-def _fix_stream_header(data: bytes) -> bytes:
-    """espeak-ng writes a streaming WAV to a pipe: its RIFF and data sizes are
-    0xFFFFFFFF (unknown). Patch them so the wave module reads exactly the data."""
-    if data[:4] != b"RIFF" or len(data) < 44:
-        return data
-    buf = bytearray(data)
-    buf[4:8] = (len(buf) - 8).to_bytes(4, "little")
-    pos = 12
-    while pos + 8 <= len(buf):
-        cid, size = bytes(buf[pos:pos + 4]), int.from_bytes(buf[pos + 4:pos + 8], "little")
-        if cid == b"data":
-            buf[pos + 4:pos + 8] = (len(buf) - pos - 8).to_bytes(4, "little")
-            break
-        pos += 8 + size
-    return bytes(buf)
+    # The default pace of flite and festival is about 160 words per minute.
+    stretch = f"{160.0 / max(40, voice.speed):.3f}"
+    with tempfile.TemporaryDirectory(prefix="palro-tts-") as tmp:
+        out = Path(tmp) / "out.wav"
+        if voice.engine == "espeak-ng":
+            cmd = [exe, "-v", voice.name, "-s", str(voice.speed), "-p", str(voice.pitch), "-w", str(out), text]
+        elif voice.engine == "flite":
+            cmd = [exe, "-voice", voice.name, "--setf", f"duration_stretch={stretch}", "-t", text, "-o", str(out)]
+        else:
+            cmd = [exe, "-eval", f"(voice_{voice.name})", "-eval", f"(Parameter.set 'Duration_Stretch {stretch})",
+                   "-o", str(out)]
+        proc = subprocess.run(cmd, capture_output=True, timeout=60,
+                              input=text.encode() if voice.engine == "festival" else None)
+        if proc.returncode != 0 or not out.is_file():
+            raise BadRequest(f"{voice.engine} failed for voice {voice.name!r}: "
+                             f"{proc.stderr.decode(errors='replace').strip()[:200]}")
+        x, rate = decode_wav(out.read_bytes(), f"{voice.engine} output")
+    return resample(x.mean(axis=1), rate, RATE)
 
 
 # ---------------------------------------------------------------------------
@@ -149,3 +160,32 @@ def add_noise(x: np.ndarray, snr_db: float | None, rng: np.random.Generator, kin
     speech = x[np.abs(x) > 0.02 * np.max(np.abs(x))]
     scale = rms(speech if len(speech) else x) / rms(n) * 10 ** (-snr_db / 20)
     return np.clip(x + scale * n, -1, 1).astype(np.float32)
+
+
+def speak_many(texts: list[str], voice: Voice) -> list[np.ndarray]:
+    """Each of `texts` in one voice. festival starts in about 0.3 s, so its
+    texts are said by one festival process; the others run once per text."""
+    if voice.engine != "festival":
+        return [speak(t, voice) for t in texts]
+    _exe("festival")
+    exe = shutil.which("festival")
+    stretch = 160.0 / max(40, voice.speed)
+    with tempfile.TemporaryDirectory(prefix="palro-tts-") as tmp:
+        lines = [f"(voice_{voice.name})", f"(Parameter.set 'Duration_Stretch {stretch:.3f})"]
+        for i, t in enumerate(texts):
+            if not t.strip():
+                raise BadRequest("nothing to say")
+            quoted = t.replace("\\\\", " ").replace('"', " ")
+            lines.append(f'(utt.save.wave (utt.synth (Utterance Text "{quoted}")) "{tmp}/{i}.wav" \'riff)')
+        script = Path(tmp) / "say.scm"
+        script.write_text("\n".join(lines) + "\n")
+        proc = subprocess.run([exe, "-b", str(script)], capture_output=True, timeout=60 + 2 * len(texts))
+        out = []
+        for i in range(len(texts)):
+            f = Path(tmp) / f"{i}.wav"
+            if not f.is_file():
+                raise BadRequest(f"festival failed for voice {voice.name!r}: "
+                                 f"{proc.stderr.decode(errors='replace').strip()[:200]}")
+            x, rate = decode_wav(f.read_bytes(), "festival output")
+            out.append(resample(x.mean(axis=1), rate, RATE))
+    return out

@@ -24,15 +24,15 @@ _sym_db = _symbol_database.Default()
 
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x17palro/v1/recorder.proto\x12\x08palro.v1\"\xfe\x01\n\x08TakeMeta\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x10\n\x08robot_id\x18\x02 \x01(\t\x12\x13\n\x0bjoint_names\x18\x03 \x03(\t\x12\x0f\n\x07rate_hz\x18\x04 \x01(\x01\x12\x12\n\nduration_s\x18\x05 \x01(\x01\x12\x12\n\ncreated_ns\x18\x06 \x01(\x04\x12\r\n\x05notes\x18\x07 \x01(\t\x12\x0c\n\x04tags\x18\x08 \x03(\t\x12%\n\x06method\x18\t \x01(\x0e\x32\x15.palro.v1.TeachMethod\x12\x0f\n\x07samples\x18\n \x01(\x04\x12\x10\n\x08\x63omplete\x18\x0b \x01(\x08\x12\r\n\x05\x66lags\x18\x0c \x03(\t\x12\x0e\n\x06source\x18\r \x01(\t\"L\n\x04Take\x12 \n\x04meta\x18\x01 \x01(\x0b\x32\x12.palro.v1.TakeMeta\x12\x10\n\x08stamp_ns\x18\x02 \x03(\x04\x12\x10\n\x08position\x18\x03 \x03(\x01\"\x9d\x01\n\x0eStartRecording\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\r\n\x05notes\x18\x02 \x01(\t\x12\x0c\n\x04tags\x18\x03 \x03(\t\x12%\n\x06method\x18\x04 \x01(\x0e\x32\x15.palro.v1.TeachMethod\x12\x11\n\toverwrite\x18\x05 \x01(\x08\x12\x0e\n\x06source\x18\x06 \x01(\t\x12\x16\n\x0emax_duration_s\x18\x07 \x01(\x01\" \n\rStopRecording\x12\x0f\n\x07\x64iscard\x18\x01 \x01(\x08\"\x89\x01\n\x0eRecorderStatus\x12\x11\n\trecording\x18\x01 \x01(\x08\x12\x0c\n\x04name\x18\x02 \x01(\t\x12\x0f\n\x07samples\x18\x03 \x01(\x04\x12\x11\n\telapsed_s\x18\x04 \x01(\x01\x12 \n\x04last\x18\x05 \x01(\x0b\x32\x12.palro.v1.TakeMeta\x12\x10\n\x08position\x18\x06 \x03(\x01\"-\n\x08TakeList\x12!\n\x05takes\x18\x01 \x03(\x0b\x32\x12.palro.v1.TakeMeta\"\x17\n\x07TakeRef\x12\x0c\n\x04name\x18\x01 \x01(\t\"?\n\nRenameTake\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x10\n\x08new_name\x18\x02 \x01(\t\x12\x11\n\toverwrite\x18\x03 \x01(\x08\":\n\x07PutTake\x12\x1c\n\x04take\x18\x01 \x01(\x0b\x32\x0e.palro.v1.Take\x12\x11\n\toverwrite\x18\x02 \x01(\x08*~\n\x0bTeachMethod\x12\x1c\n\x18TEACH_METHOD_UNSPECIFIED\x10\x00\x12\x1c\n\x18TEACH_METHOD_KINESTHETIC\x10\x01\x12\x1a\n\x16TEACH_METHOD_KEYFRAMES\x10\x02\x12\x17\n\x13TEACH_METHOD_IMPORT\x10\x03\x62\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x17palro/v1/recorder.proto\x12\x08palro.v1\"\xfe\x01\n\x08TakeMeta\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x10\n\x08robot_id\x18\x02 \x01(\t\x12\x13\n\x0bjoint_names\x18\x03 \x03(\t\x12\x0f\n\x07rate_hz\x18\x04 \x01(\x01\x12\x12\n\nduration_s\x18\x05 \x01(\x01\x12\x12\n\ncreated_ns\x18\x06 \x01(\x04\x12\r\n\x05notes\x18\x07 \x01(\t\x12\x0c\n\x04tags\x18\x08 \x03(\t\x12%\n\x06method\x18\t \x01(\x0e\x32\x15.palro.v1.TeachMethod\x12\x0f\n\x07samples\x18\n \x01(\x04\x12\x10\n\x08\x63omplete\x18\x0b \x01(\x08\x12\r\n\x05\x66lags\x18\x0c \x03(\t\x12\x0e\n\x06source\x18\r \x01(\t\"L\n\x04Take\x12 \n\x04meta\x18\x01 \x01(\x0b\x32\x12.palro.v1.TakeMeta\x12\x10\n\x08stamp_ns\x18\x02 \x03(\x04\x12\x10\n\x08position\x18\x03 \x03(\x01\"\x9d\x01\n\x0eStartRecording\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\r\n\x05notes\x18\x02 \x01(\t\x12\x0c\n\x04tags\x18\x03 \x03(\t\x12%\n\x06method\x18\x04 \x01(\x0e\x32\x15.palro.v1.TeachMethod\x12\x11\n\toverwrite\x18\x05 \x01(\x08\x12\x0e\n\x06source\x18\x06 \x01(\t\x12\x16\n\x0emax_duration_s\x18\x07 \x01(\x01\" \n\rStopRecording\x12\x0f\n\x07\x64iscard\x18\x01 \x01(\x08\"\x89\x01\n\x0eRecorderStatus\x12\x11\n\trecording\x18\x01 \x01(\x08\x12\x0c\n\x04name\x18\x02 \x01(\t\x12\x0f\n\x07samples\x18\x03 \x01(\x04\x12\x11\n\telapsed_s\x18\x04 \x01(\x01\x12 \n\x04last\x18\x05 \x01(\x0b\x32\x12.palro.v1.TakeMeta\x12\x10\n\x08position\x18\x06 \x03(\x01\"+\n\x0b\x44\x61magedTake\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x0e\n\x06reason\x18\x02 \x01(\t\"U\n\x08TakeList\x12!\n\x05takes\x18\x01 \x03(\x0b\x32\x12.palro.v1.TakeMeta\x12&\n\x07\x64\x61maged\x18\x02 \x03(\x0b\x32\x15.palro.v1.DamagedTake\"\x17\n\x07TakeRef\x12\x0c\n\x04name\x18\x01 \x01(\t\"?\n\nRenameTake\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x10\n\x08new_name\x18\x02 \x01(\t\x12\x11\n\toverwrite\x18\x03 \x01(\x08\":\n\x07PutTake\x12\x1c\n\x04take\x18\x01 \x01(\x0b\x32\x0e.palro.v1.Take\x12\x11\n\toverwrite\x18\x02 \x01(\x08*~\n\x0bTeachMethod\x12\x1c\n\x18TEACH_METHOD_UNSPECIFIED\x10\x00\x12\x1c\n\x18TEACH_METHOD_KINESTHETIC\x10\x01\x12\x1a\n\x16TEACH_METHOD_KEYFRAMES\x10\x02\x12\x17\n\x13TEACH_METHOD_IMPORT\x10\x03\x62\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
 _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'palro.v1.recorder_pb2', _globals)
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
-  _globals['_TEACHMETHOD']._serialized_start=903
-  _globals['_TEACHMETHOD']._serialized_end=1029
+  _globals['_TEACHMETHOD']._serialized_start=988
+  _globals['_TEACHMETHOD']._serialized_end=1114
   _globals['_TAKEMETA']._serialized_start=38
   _globals['_TAKEMETA']._serialized_end=292
   _globals['_TAKE']._serialized_start=294
@@ -43,12 +43,14 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_STOPRECORDING']._serialized_end=564
   _globals['_RECORDERSTATUS']._serialized_start=567
   _globals['_RECORDERSTATUS']._serialized_end=704
-  _globals['_TAKELIST']._serialized_start=706
-  _globals['_TAKELIST']._serialized_end=751
-  _globals['_TAKEREF']._serialized_start=753
-  _globals['_TAKEREF']._serialized_end=776
-  _globals['_RENAMETAKE']._serialized_start=778
-  _globals['_RENAMETAKE']._serialized_end=841
-  _globals['_PUTTAKE']._serialized_start=843
-  _globals['_PUTTAKE']._serialized_end=901
+  _globals['_DAMAGEDTAKE']._serialized_start=706
+  _globals['_DAMAGEDTAKE']._serialized_end=749
+  _globals['_TAKELIST']._serialized_start=751
+  _globals['_TAKELIST']._serialized_end=836
+  _globals['_TAKEREF']._serialized_start=838
+  _globals['_TAKEREF']._serialized_end=861
+  _globals['_RENAMETAKE']._serialized_start=863
+  _globals['_RENAMETAKE']._serialized_end=926
+  _globals['_PUTTAKE']._serialized_start=928
+  _globals['_PUTTAKE']._serialized_end=986
 # @@protoc_insertion_point(module_scope)

@@ -98,11 +98,21 @@ class RecorderStatus(_message.Message):
     position: _containers.RepeatedScalarFieldContainer[float]
     def __init__(self, recording: _Optional[bool] = ..., name: _Optional[str] = ..., samples: _Optional[int] = ..., elapsed_s: _Optional[float] = ..., last: _Optional[_Union[TakeMeta, _Mapping]] = ..., position: _Optional[_Iterable[float]] = ...) -> None: ...
 
+class DamagedTake(_message.Message):
+    __slots__ = ("name", "reason")
+    NAME_FIELD_NUMBER: _ClassVar[int]
+    REASON_FIELD_NUMBER: _ClassVar[int]
+    name: str
+    reason: str
+    def __init__(self, name: _Optional[str] = ..., reason: _Optional[str] = ...) -> None: ...
+
 class TakeList(_message.Message):
-    __slots__ = ("takes",)
+    __slots__ = ("takes", "damaged")
     TAKES_FIELD_NUMBER: _ClassVar[int]
+    DAMAGED_FIELD_NUMBER: _ClassVar[int]
     takes: _containers.RepeatedCompositeFieldContainer[TakeMeta]
-    def __init__(self, takes: _Optional[_Iterable[_Union[TakeMeta, _Mapping]]] = ...) -> None: ...
+    damaged: _containers.RepeatedCompositeFieldContainer[DamagedTake]
+    def __init__(self, takes: _Optional[_Iterable[_Union[TakeMeta, _Mapping]]] = ..., damaged: _Optional[_Iterable[_Union[DamagedTake, _Mapping]]] = ...) -> None: ...
 
 class TakeRef(_message.Message):
     __slots__ = ("name",)

@@ -7,7 +7,7 @@ from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
 DESCRIPTOR: _descriptor.FileDescriptor
 
 class TrainRequest(_message.Message):
-    __slots__ = ("takes", "robot", "preset", "optimizer", "iterations", "seed", "device", "primitive_names", "joints", "name", "target_rmse", "overrides_json")
+    __slots__ = ("takes", "robot", "preset", "optimizer", "iterations", "seed", "device", "primitive_names", "joints", "name", "target_rmse", "overrides_json", "from_model")
     TAKES_FIELD_NUMBER: _ClassVar[int]
     ROBOT_FIELD_NUMBER: _ClassVar[int]
     PRESET_FIELD_NUMBER: _ClassVar[int]
@@ -20,6 +20,7 @@ class TrainRequest(_message.Message):
     NAME_FIELD_NUMBER: _ClassVar[int]
     TARGET_RMSE_FIELD_NUMBER: _ClassVar[int]
     OVERRIDES_JSON_FIELD_NUMBER: _ClassVar[int]
+    FROM_MODEL_FIELD_NUMBER: _ClassVar[int]
     takes: _containers.RepeatedScalarFieldContainer[str]
     robot: str
     preset: str
@@ -32,10 +33,11 @@ class TrainRequest(_message.Message):
     name: str
     target_rmse: float
     overrides_json: str
-    def __init__(self, takes: _Optional[_Iterable[str]] = ..., robot: _Optional[str] = ..., preset: _Optional[str] = ..., optimizer: _Optional[str] = ..., iterations: _Optional[int] = ..., seed: _Optional[int] = ..., device: _Optional[str] = ..., primitive_names: _Optional[_Iterable[str]] = ..., joints: _Optional[_Iterable[str]] = ..., name: _Optional[str] = ..., target_rmse: _Optional[float] = ..., overrides_json: _Optional[str] = ...) -> None: ...
+    from_model: str
+    def __init__(self, takes: _Optional[_Iterable[str]] = ..., robot: _Optional[str] = ..., preset: _Optional[str] = ..., optimizer: _Optional[str] = ..., iterations: _Optional[int] = ..., seed: _Optional[int] = ..., device: _Optional[str] = ..., primitive_names: _Optional[_Iterable[str]] = ..., joints: _Optional[_Iterable[str]] = ..., name: _Optional[str] = ..., target_rmse: _Optional[float] = ..., overrides_json: _Optional[str] = ..., from_model: _Optional[str] = ...) -> None: ...
 
 class JobStatus(_message.Message):
-    __slots__ = ("job_id", "state", "iteration", "iterations", "rmse", "eta_s", "elapsed_s", "model_id", "error", "takes", "preset", "optimizer", "resumed_from")
+    __slots__ = ("job_id", "state", "iteration", "iterations", "rmse", "eta_s", "elapsed_s", "model_id", "error", "takes", "preset", "optimizer", "resumed_from", "expected_s", "warnings", "from_model")
     JOB_ID_FIELD_NUMBER: _ClassVar[int]
     STATE_FIELD_NUMBER: _ClassVar[int]
     ITERATION_FIELD_NUMBER: _ClassVar[int]
@@ -49,6 +51,9 @@ class JobStatus(_message.Message):
     PRESET_FIELD_NUMBER: _ClassVar[int]
     OPTIMIZER_FIELD_NUMBER: _ClassVar[int]
     RESUMED_FROM_FIELD_NUMBER: _ClassVar[int]
+    EXPECTED_S_FIELD_NUMBER: _ClassVar[int]
+    WARNINGS_FIELD_NUMBER: _ClassVar[int]
+    FROM_MODEL_FIELD_NUMBER: _ClassVar[int]
     job_id: str
     state: str
     iteration: int
@@ -62,7 +67,10 @@ class JobStatus(_message.Message):
     preset: str
     optimizer: str
     resumed_from: int
-    def __init__(self, job_id: _Optional[str] = ..., state: _Optional[str] = ..., iteration: _Optional[int] = ..., iterations: _Optional[int] = ..., rmse: _Optional[float] = ..., eta_s: _Optional[float] = ..., elapsed_s: _Optional[float] = ..., model_id: _Optional[str] = ..., error: _Optional[str] = ..., takes: _Optional[_Iterable[str]] = ..., preset: _Optional[str] = ..., optimizer: _Optional[str] = ..., resumed_from: _Optional[int] = ...) -> None: ...
+    expected_s: float
+    warnings: _containers.RepeatedScalarFieldContainer[str]
+    from_model: str
+    def __init__(self, job_id: _Optional[str] = ..., state: _Optional[str] = ..., iteration: _Optional[int] = ..., iterations: _Optional[int] = ..., rmse: _Optional[float] = ..., eta_s: _Optional[float] = ..., elapsed_s: _Optional[float] = ..., model_id: _Optional[str] = ..., error: _Optional[str] = ..., takes: _Optional[_Iterable[str]] = ..., preset: _Optional[str] = ..., optimizer: _Optional[str] = ..., resumed_from: _Optional[int] = ..., expected_s: _Optional[float] = ..., warnings: _Optional[_Iterable[str]] = ..., from_model: _Optional[str] = ...) -> None: ...
 
 class JobRef(_message.Message):
     __slots__ = ("job_id",)

@@ -1,0 +1,436 @@
+"""Scaling bench (issue 19): many primitives, longer behaviours.
+
+    python bench/bench_scale.py rnnpb 4 8 16 [32]   # one process per K; results merged into scale.json
+    python bench/bench_scale.py compose             # Q-learning trials for longer behaviours
+    python bench/bench_scale.py render              # scale.md and the plots from scale.json
+
+RNNPB part, per K: the first K generated gestures of the motion suite's TEST draw
+(bench/motion_suite.py `generated`; the sizing rule was tuned on the DEV draw), trained with the
+defaults a user gets (`config_from_preset("exp1", primitives=K)`, the sizing rule of
+docs/rnnpb.md) in a process of its own (so its peak memory is its own), 1 torch thread:
+primitive × r (0 and 0.3) on target (variance kept 0.8-1.25, phase ≥ 0.9 on moving joints),
+iterations, training wall and CPU time, model size, recognition of the takes' variants (noise,
+±10 % warp and amplitude), the suite's unrelated motions refused, recognition latency p95. With
+`--add` (default at K = 8): the model is taught the next TEST gesture by `train.extend`, and
+the old primitives' fidelity, the new one's and the time are measured.
+
+Composition part: `learning_curve` (palro_svc/coordinator/qlearning.py, the code `palro compose
+curve` runs) for random behaviours of length 5, 10 and 20 over 4, 8 and 16 primitives: the first
+trial from which the greedy policy of every one of 10 runs is the behaviour (Table 2's settings,
+state design "step", on bad "continue"), over several seeds, beside an ideal learner that uses
+the same per-step good/bad perfectly.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+
+RESULTS = ROOT / "bench" / "results"
+OUT = RESULTS / "scale.json"
+RS = (0.0, 0.3)
+
+
+def _merge(key: str, value) -> dict:
+    """Write one part into scale.json, re-read just before (parts run as separate processes)."""
+    data = json.loads(OUT.read_text()) if OUT.exists() else {}
+    if isinstance(value, dict) and isinstance(data.get(key), dict) and key == "rnnpb":
+        data[key].update(value)
+    else:
+        data[key] = value
+    data[f"{key}_when"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    OUT.write_text(json.dumps(data, indent=1, default=float) + "\n")
+    return data
+
+
+# ---------------------------------------------------------------- RNNPB, one K per process
+def _fidelity(tm, names, takes, sc):
+    from palro_svc.rnnpb.fidelity import fidelity
+    from palro_svc.rnnpb.generate import generate
+
+    rows = []
+    for k, (n, d) in enumerate(zip(names, takes)):
+        for r in RS:
+            g = generate(tm.model, tm.pb[k].numpy(), d[0], len(d), r=r, teacher=d)
+            rows.append(fidelity(sc.to_raw(g), sc.to_raw(d), sc.names, sc.lower, sc.upper, primitive=n, r=r))
+    return rows
+
+
+def _misses(rows) -> list[str]:
+    return [f"{f.primitive} r={f.r:g}: var {f.var_kept_min:.2f}, phase {f.phase_min:.2f}" for f in rows if not f.ok]
+
+
+def _recognition(tm, names, raw):
+    import motion_suite as ms
+    from palro_svc.rnnpb.recognize import recognize
+
+    hits, wall, cpu = [], [], []
+    for n, x in zip(names, raw):
+        for v in ms.variants(x, seed=sum(map(ord, n))).values():
+            t0, c0 = time.perf_counter(), time.process_time()
+            got = recognize(tm, tm.scaling.to_net(v))
+            wall.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
+            hits.append(got.name == n)
+    refused = {n: recognize(tm, tm.scaling.to_net(ms.at_steps(n))).name == "unknown" for n in ms.UNKNOWN}
+    return {"variants": len(hits), "accuracy": float(np.mean(hits)), "strangers": len(refused),
+            "strangers_refused": float(np.mean(list(refused.values()))),
+            "not_refused": [n for n, ok in refused.items() if not ok],
+            "latency_ms_p50": 1e3 * float(np.percentile(wall, 50)), "latency_ms_p95": 1e3 * float(np.percentile(wall, 95)),
+            "cpu_ms_p95": 1e3 * float(np.percentile(cpu, 95))}
+
+
+def one_k(K: int, add: bool) -> dict:
+    import torch
+
+    import motion_suite as ms
+    from palro_svc.rnnpb.config import config_from_preset
+    from palro_svc.rnnpb.data import JointScaling
+    from palro_svc.rnnpb.recognize import alike_takes, close_pbs
+    from palro_svc.rnnpb.train import Trainer, extend
+
+    torch.set_num_threads(1)
+    sc = JointScaling(ms.NAMES, ms.LOWER, ms.UPPER)
+    names = list(ms.generated("test", K + (1 if add else 0)))
+    new = names[K:]
+    names = names[:K]
+    raw = [ms.at_steps(n) for n in names]
+    takes = [ms.to_scaled(x) for x in raw]
+    cfg = config_from_preset("exp1", primitives=K)
+    load0 = os.getloadavg()[0]
+    t0, c0 = time.perf_counter(), time.process_time()
+    tr = Trainer(cfg, takes, names)
+    while tr.iteration < cfg.max_iters:
+        tr.step()
+        if tr.iteration % 1000 == 0:
+            print(f"K={K}: {tr.iteration}/{cfg.max_iters} it, {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+    train_wall, train_cpu = time.perf_counter() - t0, time.process_time() - c0
+    tm = tr.export(scaling=sc)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    rows = _fidelity(tm, names, takes, sc)
+    res = {
+        "K": K, "names": names, "described": ms.describe("test", K), "sizes": {
+            "gru_hidden": cfg.gru_hidden, "n_pb": cfg.n_pb, "max_iters": cfg.max_iters},
+        "iterations": tr.iteration, "selected_iteration": tr.best and tr.best["iteration"],
+        "train_wall_s": train_wall, "train_cpu_s": train_cpu, "export_wall_s": wall - train_wall,
+        "total_wall_s": wall, "total_cpu_s": cpu, "load_avg_start": load0, "load_avg_end": os.getloadavg()[0],
+        "on_target": sum(f.ok for f in rows), "rows": len(rows), "misses": _misses(rows),
+        "by_r": {str(r): sum(f.ok for f in rows if f.r == r) for r in RS},
+        "model_bytes": len(tm.to_bytes()), "parameters": sum(p.numel() for p in tm.model.parameters()),
+        "recognition": _recognition(tm, names, raw),
+        "close_pbs": close_pbs(tm), "alike_takes": alike_takes(takes, names),
+        "cal_confusions": tm.calibration.get("cal_confusions", 0.0),
+    }
+    if add:
+        c1, t1 = time.process_time(), time.perf_counter()
+        te = extend(tm, [ms.to_scaled(ms.at_steps(n)) for n in new], new)
+        te.run()
+        ext_train_wall, ext_train_cpu = time.perf_counter() - t1, time.process_time() - c1
+        te_tm = te.export(scaling=sc)
+        all_names = names + new
+        all_takes = takes + [ms.to_scaled(ms.at_steps(n)) for n in new]
+        rows2 = _fidelity(te_tm, all_names, all_takes, sc)
+        before = {(f.primitive, f.r) for f in rows if f.ok}
+        res["add"] = {
+            "new": new, "iterations": te.iteration, "selected_iteration": te.best and te.best["iteration"],
+            "train_wall_s": ext_train_wall, "train_cpu_s": ext_train_cpu,
+            "fraction_of_base_cpu": ext_train_cpu / train_cpu,
+            "old_on_target_before": len(before),
+            "old_still_on_target": sum(f.ok for f in rows2 if (f.primitive, f.r) in before),
+            "old_on_target": sum(f.ok for f in rows2 if f.primitive in names),
+            "new_on_target": sum(f.ok for f in rows2 if f.primitive in new), "new_rows": len(new) * len(RS),
+            "misses": _misses(rows2),
+        }
+    res["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return res
+
+
+def run_rnnpb(ks: list[int], add_at: set[int]) -> None:
+    for K in ks:
+        cmd = [sys.executable, __file__, "--one", str(K)] + (["--add"] if K in add_at else [])
+        p = subprocess.run(cmd, cwd=ROOT, stdout=subprocess.PIPE, text=True)
+        if p.returncode != 0:
+            raise SystemExit(f"K={K} failed")
+        res = json.loads(p.stdout)
+        _merge("rnnpb", {str(K): res})
+        print(f"K={K}: {res['on_target']}/{res['rows']} on target", flush=True)
+
+
+# ---------------------------------------------------------------- BPTT speed at several K
+def run_speed() -> None:
+    """bench_rnnpb's side-by-side timing (hand BPTT with its workspace against the batched autograd
+    loop of the same GRU-PB, interleaved rounds, same process) on Experiment I and on 8 and 16
+    generated gestures with the sizes the rule gives them."""
+    import torch
+
+    import bench_rnnpb
+    import motion_suite as ms
+    from palro_svc.rnnpb.config import sized_for
+
+    torch.set_num_threads(1)
+    names, takes, *_ = bench_rnnpb.load_data()
+    out = {"exp1 (K=4, H=64)": bench_rnnpb.bench_gru_speed(names, takes)}
+    for K in (8, 16):
+        ns = list(ms.generated("test", K))
+        H = sized_for(K)["gru_hidden"]
+        out[f"suite K={K} (H={H})"] = bench_rnnpb.bench_gru_speed(ns, [ms.to_scaled(ms.at_steps(n)) for n in ns],
+                                                                  overrides={"gru_hidden": H, "n_pb": sized_for(K)["n_pb"]})
+    for k, v in out.items():
+        print(k, f"{v['autograd_ms_per_iter']:.1f} vs {v['hand_ms_per_iter']:.1f} ms: {v['speedup']:.1f}x", flush=True)
+    _merge("speed", {"results": out, "load_avg": os.getloadavg()[0]})
+
+
+# ---------------------------------------------------------------- composition
+def ideal_trials(on_bad: str, rng: np.random.Generator, length: int, n_actions: int) -> int:
+    """Trials an ideal eliminating learner needs until its greedy policy is a random target of
+    `length` over `n_actions`: per position it never tries an action twice and deduces the last
+    one left (bench_coordinator.ideal_trials for any number of actions)."""
+    ranks = rng.integers(1, n_actions + 1, size=length)  # 1-based place of the right action in its try order
+    tried = np.zeros(length, int)
+    known = np.zeros(length, bool)
+    trials = 0
+    while not known.all():
+        trials += 1
+        for k in range(length):
+            if known[k]:
+                continue
+            if tried[k] + 1 == ranks[k]:
+                known[k] = True
+                continue
+            tried[k] += 1
+            if tried[k] == n_actions - 1:
+                known[k] = True
+            if on_bad == "restart":
+                break
+    return trials
+
+
+def run_compose(repeats: int, runs: int = 10, cells: list[tuple[int, int]] | None = None, cap: int = 0,
+                design: str = "step") -> None:
+    """cells: the (primitives, length) to run (default all nine); merged into what scale.json has.
+    design: the state design ("step", the coordinator's default; others are stored as P/L/design)."""
+    from palro_svc.coordinator.qlearning import QConfig, learning_curve
+
+    out = dict(json.loads(OUT.read_text()).get("compose", {})) if OUT.exists() else {}
+    for P in (4, 8, 16):
+        for L in (5, 10, 20):
+            if cells and (P, L) not in cells:
+                continue
+            t0 = time.perf_counter()
+            trials = cap or 60 + 40 * P  # generous: the curve must reach every run's greedy success within it
+            firsts, ideal = [], []
+            for rep in range(repeats):
+                rng = np.random.default_rng([P, L, rep])
+                target = rng.integers(0, P, size=L).tolist()
+                res = learning_curve(target, P, runs=runs, trials=trials, design=design, on_bad="continue",
+                                     cfg=QConfig(seed=rep))
+                firsts.append(res["first_all_greedy"])
+                ideal.append(max(ideal_trials("continue", rng, L, P) for _ in range(runs)))
+            solved = [f for f in firsts if f is not None]
+            key = f"{P}/{L}" if design == "step" else f"{P}/{L}/{design}"
+            out[key] = {
+                "primitives": P, "length": L, "design": design, "repeats": repeats, "runs": runs, "trials_cap": trials,
+                "solved": len(solved), "median": float(np.median(solved)) if solved else None,
+                "p90": float(np.percentile(solved, 90)) if solved else None, "max": max(solved) if solved else None,
+                "ideal_median": float(np.median(ideal)), "ideal_max": int(max(ideal)),
+                "seconds": time.perf_counter() - t0}
+            print(f"P={P} L={L} {design}: {out[key]}", flush=True)
+            _merge("compose", out)  # cell by cell: a long run keeps what it has
+
+
+# ---------------------------------------------------------------- report
+def plots(data: dict) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    made = []
+    rn = data.get("rnnpb", {})
+    if rn:
+        ks = sorted(int(k) for k in rn)
+        fig, ax = plt.subplots(figsize=(6, 4))
+        share = [rn[str(k)]["on_target"] / rn[str(k)]["rows"] for k in ks]
+        ax.plot(ks, share, "o-", label="on target (primitive × r)")
+        ax.set_xlabel("primitives K")
+        ax.set_ylabel("share on target")
+        ax.set_ylim(0, 1.05)
+        ax2 = ax.twinx()
+        ax2.plot(ks, [rn[str(k)]["train_cpu_s"] for k in ks], "s--", color="tab:red", label="training CPU s")
+        ax2.plot(ks, [rn[str(k)]["train_wall_s"] for k in ks], "^:", color="tab:orange", label="training wall s")
+        ax2.set_ylabel("seconds")
+        fig.legend(loc="center right", bbox_to_anchor=(0.85, 0.45), fontsize=8)
+        ax.set_title("RNNPB: on-target share and training time against K")
+        fig.tight_layout()
+        fig.savefig(RESULTS / "scale_rnnpb.png", dpi=110)
+        plt.close(fig)
+        made.append("scale_rnnpb.png")
+    co = data.get("compose", {})
+    if co:
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for P, color in zip((4, 8, 16), ("tab:blue", "tab:green", "tab:red")):
+            Ls = [c["length"] for c in co.values() if c["primitives"] == P and c.get("design", "step") == "step"]
+            ax.plot(Ls, [co[f"{P}/{L}"]["median"] or np.nan for L in Ls], "o-", color=color, label=f"Q-learning, {P} primitives")
+            ax.plot(Ls, [co[f"{P}/{L}"]["ideal_median"] for L in Ls], "x--", color=color, label=f"ideal, {P}")
+        ax.set_xlabel("behaviour length")
+        ax.set_ylabel("trials (median)")
+        ax.set_title("trials until every run's greedy policy is right", fontsize=10)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(RESULTS / "scale_compose.png", dpi=110)
+        plt.close(fig)
+        made.append("scale_compose.png")
+    return made
+
+
+def render(data: dict) -> str:
+    L = ["# Scale bench (issue 19)", "",
+         "Run: `nice -n 10 .venv/bin/python bench/bench_scale.py rnnpb 4 8 16` (one process per K), "
+         "`... compose`, `... render`. 1 torch thread; the machine's 2 cores were shared with other jobs "
+         "(load averages below), so wall times were 2-8× the CPU times; the CPU times are this process's own.", ""]
+    rn = data.get("rnnpb", {})
+    if rn:
+        L += ["## RNNPB: K primitives (TEST draw of the generated gestures), sizes by the sizing rule", "",
+              "| K | hidden / PB / iterations | on target r=0 | r=0.3 | all | training wall / CPU s | CPU s per primitive "
+              "| export (calibration) s | model KB | parameters | variants named | strangers refused | "
+              "recognition p95 ms (CPU) | peak RSS MB | load |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        for k in sorted(rn, key=int):
+            r = rn[k]
+            s, rc = r["sizes"], r["recognition"]
+            L.append(f"| {k} | {s['gru_hidden']} / {s['n_pb']} / {s['max_iters']} | {r['by_r']['0.0']}/{k} | "
+                     f"{r['by_r']['0.3']}/{k} | **{r['on_target'] / r['rows']:.0%}** | {r['train_wall_s']:.0f} / "
+                     f"{r['train_cpu_s']:.0f} | {r['train_cpu_s'] / int(k):.1f} | {r['export_wall_s']:.0f} | "
+                     f"{r['model_bytes'] / 1024:.0f} | {r['parameters']} | {rc['accuracy']:.0%} of {rc['variants']} | "
+                     f"{rc['strangers_refused']:.0%} of {rc['strangers']} | {rc['latency_ms_p95']:.0f} "
+                     f"({rc['cpu_ms_p95']:.0f}) | {r['peak_rss_mb']:.0f} | {r['load_avg_start']:.1f}-"
+                     f"{r['load_avg_end']:.1f} |")
+        L += ["", "Off target, unrecognised and warnings:", ""]
+        for k in sorted(rn, key=int):
+            r = rn[k]
+            L.append(f"- K={k}: off target: {'; '.join(r['misses']) or 'none'}; strangers not refused: "
+                     f"{', '.join(r['recognition']['not_refused']) or 'none'}; close PBs: "
+                     f"{', '.join(f'{a}/{b} {d:.3f}' for a, b, d in r['close_pbs']) or 'none'}; alike takes: "
+                     f"{', '.join(f'{a}/{b} {d:.2f}' for a, b, d in r['alike_takes']) or 'none'}; selected iteration "
+                     f"{r['selected_iteration']}")
+        adds = [(k, rn[k]["add"]) for k in sorted(rn, key=int) if "add" in rn[k]]
+        if adds:
+            L += ["", "## Adding a primitive to a trained model (`palro train --from MODEL NEWTAKE`)", "",
+                  "| base K | added | iterations | training wall / CPU s | CPU vs the base's training | old on target "
+                  "before → after | new on target |", "|---|---|---|---|---|---|---|"]
+            for k, a in adds:
+                L.append(f"| {k} | {', '.join(a['new'])} | {a['iterations']} | {a['train_wall_s']:.0f} / "
+                         f"{a['train_cpu_s']:.0f} | {a['fraction_of_base_cpu']:.2f} | {a['old_on_target_before']} → "
+                         f"{a['old_still_on_target']} (of those; {a['old_on_target']} of {2 * int(k)} in all) | "
+                         f"{a['new_on_target']}/{a['new_rows']} |")
+            for k, a in adds:
+                L.append(f"\n- base K={k}: off target after adding: {'; '.join(a['misses']) or 'none'}")
+    co = data.get("compose", {})
+    if co:
+        c0 = next(iter(co.values()))
+        L += ["", "## Composition: trials until every run's greedy policy is the behaviour", "",
+              f"`learning_curve` of palro_svc/coordinator/qlearning.py (what `palro compose curve` runs), Table 2 "
+              f"(λ 0.1, γ 0.9, R ±0.1, ε 0.1), state design step, on bad continue; {c0['runs']} runs per experiment, "
+              "random behaviours (one seed each) per cell (the solved column: how many, and the trial cap); ideal: the "
+              "eliminating learner (never tries an action twice at a position, deduces the last one left).", "",
+              "| primitives | length | state design | Q-learning median | p90 | max | solved | ideal median | ideal max |",
+              "|---|---|---|---|---|---|---|---|---|"]
+        for c in sorted(co.values(), key=lambda c: (c.get("design", "step") != "step", c["primitives"], c["length"])):
+            f = (lambda v: "—" if v is None else f"{v:g}")
+            L.append(f"| {c['primitives']} | {c['length']} | {c.get('design', 'step')} | {f(c['median'])} | {f(c['p90'])} | {f(c['max'])} | "
+                     f"{c['solved']}/{c['repeats']} (cap {c['trials_cap']}) | {c['ideal_median']:g} | {c['ideal_max']} |")
+    sp = data.get("speed")
+    if sp:
+        L += ["", "## Training speed: hand-written BPTT against the batched autograd loop of the same GRU-PB", "",
+              f"Same data, weights and noise, closed loop (r = 0), interleaved rounds in one process, median round, "
+              f"CPU time (load average {sp['load_avg']:.1f}).", "",
+              "| set | K | steps | autograd ms/it | hand ms/it | speed-up |", "|---|---|---|---|---|---|"]
+        for k, v in sp["results"].items():
+            L.append(f"| {k} | {v['K']} | {v['steps']} | {v['autograd_ms_per_iter']:.1f} | {v['hand_ms_per_iter']:.1f} | "
+                     f"**{v['speedup']:.1f}×** |")
+    for png in plots(data):
+        L += ["", f"![{png}]({png})"]
+    L += ["", GAPS]
+    return "\n".join(L) + "\n"
+
+
+# What the numbers above do not meet, each with what was measured about it (this round's runs).
+GAPS = """## Goals not met, and why (measured)
+
+- **K = 32 was not run** (the issue asks for it; the CPU goal of ≥ 90 % on target and recognition at
+  K = 32 are open). Cost: the rule gives 144 hidden units and 9200 iterations, ~60 ms an iteration
+  on one core (measured 58 ms at 128 units, K = 32): ~10 min of CPU, 30-50 min of wall time at the
+  load of this round (6-21 on the 2 cores), more than the round had after K = 4, 8, 16 and the DEV
+  tuning. Memory was measured to K = 16 only: peak RSS 578 MB (of which ~450 MB is torch itself);
+  the K = 32 model would be ~0.9 MB, and the BPTT buffers are K·S·(10H + 2N) doubles (~30 MB).
+- **Recognition at K = 16: 88 % of the variants named** (goal ≥ 95 % at K = 32). Diagnosed on DEV16
+  (same rule, 96 units, 6000 iterations, 32/32 on target, no two PBs closer than 0.26): 71/80 named;
+  **all 9 misses are the ±10 % time-warped copies**, 7 of them named (or, twice, refused as nearest
+  to) one catch-all primitive, dev00 (an elbow at 0.88 Hz), whose PB predicts the warped windows one
+  step ahead best (one-step RMSE 0.004-0.009). The motion check does not veto them: their motion
+  mismatch against dev00's take is 2.5-3.1, under the calibrated threshold 4.8 — calibration runs
+  the same ×0.85/×1.15 warps of the takes, confuses 13 of them, and sets the threshold at 1.5× the
+  worst it saw (3.2). With P = 5 the same DEV run names 73/80 (not adopted: within a run's spread).
+  On TEST16 three learned PBs also ended within 0.007-0.010 of each other (P = 4: 16 corners for
+  16 primitives; `palro train` names the pairs). Next: break one-step-SSE ties by the motion check
+  (the named primitive's take must match), and calibrate the motion threshold on the variants
+  that were named right only.
+- **Strangers: 9 of 10 refused at every K** (goal ≥ 90 %: met); the one kept is the twitch (a
+  0.3 s jerk of the left elbow, then rest), whose still stretch matches stretches of the takes.
+- **Recognition latency p95: 63-111 ms CPU, 340-840 ms wall** (goal ≤ 100 ms). CPU p95 is over
+  100 ms at K = 16 (111 ms): three batched passes over 81 + K candidate PBs plus the motion check,
+  in float64; wall times were 5-8× CPU at loads 5-11 (other jobs on the 2 cores).
+- **Training speed ≥ 5× the batched autograd loop**: met at Exp I's size (5.7× in the run above,
+  5.2-5.8× in earlier ones at load 2-5; 4.9× in one at load 17), not with more primitives: K = 8
+  4.1×, K = 16 with 96 units 2.4×. There the per-step float64 gemms dominate both implementations
+  alike (what the hand loop saves is dispatch, which no longer dominates); float32 would about
+  halve them and was not tried (it changes the training's numbers).
+- **Training time per primitive** (CPU): 8.9 s (K = 4), 6.6 s (8), 10.0 s (16, 96 units): about
+  linear in K up to 16; the sqrt(K) growth of the hidden units makes it grow faster beyond.
+- **Composition**: with the coordinator's state design "step" (position + the primitive played
+  last) Q-learning needs 3-6× the ideal learner's trials, growing with the number of primitives
+  (median 10-12 at 4, 26-35 at 8, 59-92 at 16) and somewhat with the length. Measured cause: the
+  state includes the last primitive, so each position has one state per possible predecessor and
+  the right action is learned only in the state the right predecessor leads to; with the state
+  "position" alone, 8 primitives × 20 steps take 9 trials (ideal 7) instead of 34.5. (With
+  "position", 16 × 20 solved 2 of 5 seeds within 300 trials: in the other three some run's greedy
+  policy did not stay right to the end; not investigated.)
+- **A behaviour of length 10 over 8 primitives on the emulated robot with the simulated
+  instructor** (issue 19, §2) was not run: not in this round's brief.
+"""
+
+
+def main(argv: list[str]) -> None:
+    if argv[:1] == ["--one"]:
+        print(json.dumps(one_k(int(argv[1]), "--add" in argv), default=float))
+        return
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    what = argv[0] if argv else "render"
+    if what == "rnnpb":
+        ks = [int(a) for a in argv[1:] if a.isdigit()] or [4, 8, 16]
+        run_rnnpb(ks, add_at={8})
+    elif what == "speed":
+        run_speed()
+    elif what == "compose":  # compose [REPEATS [P/L ... [--cap N]]]
+        cap = int(argv[argv.index("--cap") + 1]) if "--cap" in argv else 0
+        cells = [tuple(int(v) for v in a.split("/")) for a in argv[2:] if "/" in a]
+        design = argv[argv.index("--design") + 1] if "--design" in argv else "step"
+        run_compose(repeats=int(argv[1]) if len(argv) > 1 else 10, cells=cells or None, cap=cap, design=design)
+    data = json.loads(OUT.read_text()) if OUT.exists() else {}
+    (RESULTS / "scale.md").write_text(render(data))
+    print((RESULTS / "scale.md").read_text())
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
