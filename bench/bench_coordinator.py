@@ -44,11 +44,12 @@ DESIGNS = [("step", "continue"), ("step", "restart"), ("position", "continue"), 
            ("last", "continue"), ("last", "restart")]
 
 
-def ideal_trials(on_bad: str, rng: np.random.Generator, length: int = 5) -> int:
+def ideal_trials(on_bad: str, rng: np.random.Generator, length: int = 5, n_actions: int = A) -> int:
     """Trials an ideal eliminating learner needs until its greedy policy is
-    the target, for a random target (its rank in the learner's try order is
-    uniform)."""
-    ranks = rng.integers(1, A + 1, size=length)       # 1-based position of the right action in try order
+    the target, for a random target of `length` over `n_actions` (its rank
+    in the learner's try order is uniform): per position it never tries an
+    action twice and deduces the last one left."""
+    ranks = rng.integers(1, n_actions + 1, size=length)  # 1-based position of the right action in try order
     tried = np.zeros(length, int)                     # wrong actions eliminated so far per position
     known = np.zeros(length, bool)
     trials = 0
@@ -61,7 +62,7 @@ def ideal_trials(on_bad: str, rng: np.random.Generator, length: int = 5) -> int:
                 known[k] = True                       # good
                 continue
             tried[k] += 1                             # bad
-            if tried[k] == A - 1:
+            if tried[k] == n_actions - 1:
                 known[k] = True                       # the last one left is right
             if on_bad == "restart":
                 break

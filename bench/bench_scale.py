@@ -37,6 +37,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
+from bench.bench_coordinator import ideal_trials  # noqa: E402  (the eliminating learner, any length and K)
+
 RESULTS = ROOT / "bench" / "results"
 OUT = RESULTS / "scale.json"
 RS = (0.0, 0.3)
@@ -192,28 +194,6 @@ def run_speed() -> None:
 
 
 # ---------------------------------------------------------------- composition
-def ideal_trials(on_bad: str, rng: np.random.Generator, length: int, n_actions: int) -> int:
-    """Trials an ideal eliminating learner needs until its greedy policy is a random target of
-    `length` over `n_actions`: per position it never tries an action twice and deduces the last
-    one left (bench_coordinator.ideal_trials for any number of actions)."""
-    ranks = rng.integers(1, n_actions + 1, size=length)  # 1-based place of the right action in its try order
-    tried = np.zeros(length, int)
-    known = np.zeros(length, bool)
-    trials = 0
-    while not known.all():
-        trials += 1
-        for k in range(length):
-            if known[k]:
-                continue
-            if tried[k] + 1 == ranks[k]:
-                known[k] = True
-                continue
-            tried[k] += 1
-            if tried[k] == n_actions - 1:
-                known[k] = True
-            if on_bad == "restart":
-                break
-    return trials
 
 
 def run_compose(repeats: int, runs: int = 10, cells: list[tuple[int, int]] | None = None, cap: int = 0,

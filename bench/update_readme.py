@@ -5,7 +5,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 BEGIN, END = "<!-- bench:begin -->", "<!-- bench:end -->"
 ORDER = [("robot", "Robot on the bus"), ("rnnpb", "RNNPB"), ("generator", "Generator stream"),
-         ("act", "Playing on the robot"), ("coordinator", "Q-learning coordinator"), ("voice", "Voice listener")]
+         ("act", "Playing on the robot"), ("coordinator", "Q-learning coordinator"), ("voice", "Voice listener"),
+         ("scale", "Scale"), ("viewer", "Live view"), ("soak", "Soak")]
 
 
 def section() -> str:
