@@ -276,7 +276,7 @@ def plots(data: dict) -> list[str]:
 
 def render(data: dict) -> str:
     L = ["# Scale bench (issue 19)", "",
-         "Run: `nice -n 10 .venv/bin/python bench/bench_scale.py rnnpb 4 8 16` (one process per K), "
+         "Run: `nice -n 10 .venv/bin/python bench/bench_scale.py rnnpb 4 8 16 32` (one process per K), "
          "`... compose`, `... render`. 1 torch thread; the machine's 2 cores were shared with other jobs "
          "(load averages below), so wall times were 2-8× the CPU times; the CPU times are this process's own.", ""]
     rn = data.get("rnnpb", {})
@@ -348,12 +348,17 @@ def render(data: dict) -> str:
 # What the numbers above do not meet, each with what was measured about it (this round's runs).
 GAPS = """## Goals not met, and why (measured)
 
-- **K = 32 was not run** (the issue asks for it; the CPU goal of ≥ 90 % on target and recognition at
-  K = 32 are open). Cost: the rule gives 144 hidden units and 9200 iterations, ~60 ms an iteration
-  on one core (measured 58 ms at 128 units, K = 32): ~10 min of CPU, 30-50 min of wall time at the
-  load of this round (6-21 on the 2 cores), more than the round had after K = 4, 8, 16 and the DEV
-  tuning. Memory was measured to K = 16 only: peak RSS 578 MB (of which ~450 MB is torch itself);
-  the K = 32 model would be ~0.9 MB, and the BPTT buffers are K·S·(10H + 2N) doubles (~30 MB).
+- **K = 32: 62/64 on target (97 %, goal ≥ 90 %: met), recognition not.** The one primitive off
+  target, test25 (an elbow at 0.70 Hz), is frozen (0.00 kept) and its learned PB is 0.019 from
+  test15's (a shoulder at 1.0 Hz): P = 5 gives 32 corners for 32 primitives and two ended on one —
+  the collision the PB rule is meant to avoid (2^P ≥ 2K would give P = 6; not run). Training took
+  606 s of CPU (19 s per primitive against 10 s at K = 16: the 144 units make an iteration ~65 ms),
+  so the time grows faster than linearly beyond K = 16 (gap: the goal is at most linear). Recognition:
+  77.5 % of 160 variants named, 7/10 strangers refused (twitch, leg_lift, random_1 kept), p95
+  666 ms CPU / 1393 ms wall (goals 95 %, 90 %, 100 ms): the warp confusions of K = 16 (below) grow
+  with K, and each recognition scores 81 + K candidate PBs three times over the window with
+  144 units. Memory at K = 32: peak RSS 775 MB (torch ~450 MB of it), model blob 975 KB,
+  76,628 parameters.
 - **Recognition at K = 16: 88 % of the variants named** (goal ≥ 95 % at K = 32). Diagnosed on DEV16
   (same rule, 96 units, 6000 iterations, 32/32 on target, no two PBs closer than 0.26): 71/80 named;
   **all 9 misses are the ±10 % time-warped copies**, 7 of them named (or, twice, refused as nearest
@@ -376,8 +381,9 @@ GAPS = """## Goals not met, and why (measured)
   4.1×, K = 16 with 96 units 2.4×. There the per-step float64 gemms dominate both implementations
   alike (what the hand loop saves is dispatch, which no longer dominates); float32 would about
   halve them and was not tried (it changes the training's numbers).
-- **Training time per primitive** (CPU): 8.9 s (K = 4), 6.6 s (8), 10.0 s (16, 96 units): about
-  linear in K up to 16; the sqrt(K) growth of the hidden units makes it grow faster beyond.
+- **Training time per primitive** (CPU): 8.9 s (K = 4), 6.6 s (8), 10.0 s (16, 96 units), 18.9 s
+  (32, 144 units): about linear in K up to 16; the sqrt(K) growth of the hidden units makes it
+  grow faster beyond.
 - **Composition**: with the coordinator's state design "step" (position + the primitive played
   last) Q-learning needs 3-6× the ideal learner's trials, growing with the number of primitives
   (median 10-12 at 4, 26-35 at 8, 59-92 at 16) and somewhat with the length. Measured cause: the
