@@ -20,7 +20,7 @@ from palro_svc.errors import NotFound
 
 @bus_command
 def health(
-    services: Annotated[list[str], typer.Argument(help="service names, e.g. router sim recorder trainer generator")],
+    services: Annotated[list[str], typer.Argument(help="service names: router, " + ", ".join(busmod.SERVICES))],
     timeout: Annotated[float, typer.Option(help="s to wait for the liveliness replies")] = 2.0,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="print nothing when all are alive")] = False,
     *, bus: busmod.BusConfig,

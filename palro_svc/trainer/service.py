@@ -39,7 +39,7 @@ from palro_svc.recorder.client import TakesClient
 from palro_svc.errors import BadRequest, BusError, NotFound, PalroError
 from palro_svc.bus.keys import (
     MODELS_GET, MODELS_INFO, MODELS_LIST, TRAINER_CANCEL, TRAINER_JOB, TRAINER_JOBS,
-    TRAINER_PROGRESS, TRAINER_TRAIN, RobotKeys, alive_global,
+    TRAINER_PROGRESS, TRAINER_TRAIN, RobotKeys,
 )
 from palro_svc.trainer.model_store import ModelStore
 from palro_svc.rnnpb.data import EXP2_JOINTS
@@ -169,19 +169,19 @@ def _parse(msg_type, raw: bytes):
 
 
 class TrainerService:
-    def __init__(self, session, config: TrainerConfig):
-        self.session = session
+    def __init__(self, ctx: bus.ServiceContext, config: TrainerConfig):
+        self.session = ctx.session
         self.config = config
         root = Path(config.data_dir)
         self.jobs_root = root / "trainer" / "jobs"
         self.jobs_root.mkdir(parents=True, exist_ok=True)
         self.models = ModelStore(root / "models")
-        self.refusals = bus.Refusals(log)
+        self.refusals = ctx.refusals
         self._lock = threading.Lock()
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
         self._status: dict[str, trainer_pb2.JobStatus] = {}
         self._cancel: set[str] = set()
-        self._progress = bus.publisher(session, TRAINER_PROGRESS, trainer_pb2.JobStatus, bus.STATUS)
+        self._progress = ctx.publisher(TRAINER_PROGRESS, trainer_pb2.JobStatus, bus.STATUS)
         self._recover()
 
     # -- job bookkeeping ---------------------------------------------------
@@ -531,25 +531,19 @@ def _export_estimate(trainer) -> float:
     return 3 * 6 * K * (time.perf_counter() - t0)
 
 
+def setup(ctx: bus.ServiceContext, config: TrainerConfig):
+    """Serve jobs and models; the body runs the jobs one at a time."""
+    svc = TrainerService(ctx, config)
+    ctx.serve(TRAINER_TRAIN, trainer_pb2.TrainRequest, svc.handle_train, worker=True)
+    ctx.serve(TRAINER_CANCEL, trainer_pb2.JobRef, svc.handle_cancel)
+    ctx.serve(TRAINER_JOB, trainer_pb2.JobRef, svc.handle_job)
+    ctx.serve(TRAINER_JOBS, common_pb2.Empty, svc.handle_jobs)
+    ctx.serve(MODELS_LIST, common_pb2.Empty, svc.handle_models_list)
+    ctx.serve(MODELS_GET, trainer_pb2.ModelRef, svc.handle_models_get, worker=True)
+    ctx.serve(MODELS_INFO, trainer_pb2.ModelRef, svc.handle_models_info)
+    log.info("data in %s", config.data_dir)
+    return svc.run_jobs
+
+
 def run(bus_config: bus.BusConfig, config: TrainerConfig, stop: threading.Event) -> None:
-    with bus.open_session(bus_config) as session:
-        svc = TrainerService(session, config)
-        r = svc.refusals
-        served = [
-            bus.serve(session, TRAINER_TRAIN, trainer_pb2.TrainRequest, svc.handle_train, r, worker=True),
-            bus.serve(session, TRAINER_CANCEL, trainer_pb2.JobRef, svc.handle_cancel, r),
-            bus.serve(session, TRAINER_JOB, trainer_pb2.JobRef, svc.handle_job, r),
-            bus.serve(session, TRAINER_JOBS, common_pb2.Empty, svc.handle_jobs, r),
-            bus.serve(session, MODELS_LIST, common_pb2.Empty, svc.handle_models_list, r),
-            bus.serve(session, MODELS_GET, trainer_pb2.ModelRef, svc.handle_models_get, r, worker=True),
-            bus.serve(session, MODELS_INFO, trainer_pb2.ModelRef, svc.handle_models_info, r),
-        ]
-        token = bus.declare_alive(session, alive_global("trainer"))
-        log.info("trainer up: data in %s", config.data_dir)
-        try:
-            svc.run_jobs(stop)
-        finally:
-            token.undeclare()
-            for s in served:
-                s.undeclare()
-            log.info("trainer stopping")
+    bus.run_service("trainer", bus_config, lambda ctx: setup(ctx, config), stop)
