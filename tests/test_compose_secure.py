@@ -20,6 +20,7 @@ import pytest
 import yaml
 
 from palro_svc.bus import secure
+from palro_svc.bus.service import SERVICES
 from tests.conftest import ROOT
 from tests.test_compose import COMPOSE, HOST, STACK, TAKES, Stack, base_image, docker_unusable
 
@@ -27,8 +28,8 @@ SECURE = ROOT / "docker" / "compose.secure.yml"
 SECURE_HOST = ROOT / "docker" / "compose.secure-host.yml"
 FILES_BRIDGE = [COMPOSE, SECURE]
 FILES_HOST = [COMPOSE, HOST, SECURE, SECURE_HOST]
-# A service's command -> the role it runs as (the command is the role's name but for these).
-ROLE_OF_COMMAND = {"listen": "listener"}
+# A service's command -> the role it runs as (`palro listen` runs as the listener, `palro view` as the viewer).
+ROLE_OF_COMMAND = {s.cli: s.name for s in SERVICES.values()}
 
 
 def _merged(files) -> dict:
