@@ -20,7 +20,7 @@ import pytest
 import yaml
 
 from palro_svc.bus import secure
-from palro_svc.bus.service import SERVICES
+from palro_svc.bus.registry import SERVICES
 from tests.conftest import ROOT
 from tests.test_compose import COMPOSE, HOST, STACK, TAKES, Stack, base_image, docker_unusable
 

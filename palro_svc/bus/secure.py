@@ -49,7 +49,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from palro_svc.bus.keys import ROOT, check_chunk
-from palro_svc.bus.service import SERVICES
+from palro_svc.bus.registry import SERVICES
 from palro_svc.errors import BadRequest, NotFound, PalroError
 from palro_svc.store_io import atomic_write_text
 

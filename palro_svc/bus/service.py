@@ -1,6 +1,6 @@
 """One way to be a service: say what it is, the runner does the rest.
 
-A service is one entry of `SERVICES` (its name, whether it is one per robot,
+A service is one entry of `SERVICES` (bus/registry.py: its name, whether it is one per robot,
 whether `palro up` starts it) and a `setup(ctx)` that declares, through the
 context, what it serves, subscribes to and publishes, and starts its own
 threads. `run_service` then:
@@ -26,57 +26,15 @@ from __future__ import annotations
 import contextlib
 import logging
 import threading
-from dataclasses import dataclass
 from typing import Callable
 
 import zenoh
 
-from palro_svc.bus import codec, pubsub, query, session as sessionmod
-from palro_svc.bus.keys import ROOT, RobotKeys, alive_global
+from palro_svc.bus import codec, pubsub, query, secure, session as sessionmod
+from palro_svc.bus.keys import ROOT, RobotKeys
+from palro_svc.bus.registry import SERVICES, ServiceSpec, running_hint, stack_services  # noqa: F401  (re-exported)
 
 log = logging.getLogger("palro.service")
-
-
-@dataclass(frozen=True)
-class ServiceSpec:
-    name: str            # its role in the secure profile and its liveliness name
-    summary: str
-    robot_bound: bool    # one per robot (palro/<robot>/alive/NAME) or bus-wide (palro/alive/NAME)
-    command: str = ""    # `palro COMMAND` starts it (default: the name)
-    in_stack: bool = False  # `palro up` and `palro demo` start it
-
-    @property
-    def cli(self) -> str:
-        return self.command or self.name
-
-    def alive_key(self, robot: str) -> str:
-        return RobotKeys(robot).alive(self.name) if self.robot_bound else alive_global(self.name)
-
-
-# Every service, in the order a stack starts them (the router comes first
-# and is not a service of the bus: it is the bus).
-SERVICES: dict[str, ServiceSpec] = {s.name: s for s in (
-    ServiceSpec("sim", "the robot: the emulator or a hardware adapter", True, in_stack=True),
-    ServiceSpec("recorder", "records joint states into takes, serves the take store", True, in_stack=True),
-    ServiceSpec("trainer", "trains RNNPB models from takes, serves the model store", False, in_stack=True),
-    ServiceSpec("generator", "plays primitives: the joint-target stream", True, in_stack=True),
-    ServiceSpec("coordinator", "Q-learning over primitives from good/bad", True, in_stack=True),
-    ServiceSpec("listener", "the voice listener: spoken rewards and instructions", True, command="listen"),
-    ServiceSpec("instructor", "the simulated instructor: watches the robot, sends good/bad", True),
-    ServiceSpec("viewer", "the live 3D view in a browser: reads everything, commands nothing", True,
-                command="view"),
-)}
-
-
-def stack_services() -> list[str]:
-    """The services `palro up` and `palro demo` start, in order."""
-    return [s.name for s in SERVICES.values() if s.in_stack]
-
-
-def running_hint(service: str) -> str:
-    """How a person starts `service`, for "nobody answers" messages."""
-    spec = SERVICES.get(service)
-    return f"is `palro {spec.cli if spec else service}` running?"
 
 
 def _allowed(patterns: tuple[str, ...], robot: str) -> list[zenoh.KeyExpr]:
@@ -89,8 +47,6 @@ class ServiceContext:
 
     def __init__(self, spec: ServiceSpec, session: zenoh.Session, robot: str, stop: threading.Event,
                  exits: contextlib.ExitStack, refusals: codec.Refusals):
-        from palro_svc.bus import secure
-
         self.spec, self.session, self.robot, self.stop = spec, session, robot, stop
         self.keys = RobotKeys(robot)
         self.refusals = refusals
