@@ -218,7 +218,8 @@ def test_a_new_phrase_is_learned_from_synthesised_speech_and_cached(tmp_path, mo
     base = kws.KwsModel.load(kws.SHIPPED)
     phrases = ["good", "well done", "bad", "shake a hand", "raise both hands", "clap your hands"]
     stages = set()
-    model = kws.adapt(base, phrases, n_voices=5, epochs=3, progress=lambda s, i, n: stages.add(s))
+    # 5 voices and 3 epochs were too few once the shipped model was rebuilt (p 0.34 for "well done").
+    model = kws.adapt(base, phrases, n_voices=10, epochs=4, progress=lambda s, i, n: stages.add(s))
     assert model.classes == phrases + [kws.OTHER] and {"augment", "train"} <= stages
     v = Voice("en-us+m4", 150, 45)
     for text in ("well done", "good", "bad"):
