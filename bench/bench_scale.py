@@ -2,6 +2,8 @@
 
     python bench/bench_scale.py rnnpb 4 8 16 [32]   # one process per K; results merged into scale.json
     python bench/bench_scale.py compose             # Q-learning trials for longer behaviours
+    python bench/bench_scale.py robot [--design step|position] [--seconds 1.5]
+                                                    # 10 steps over 8 primitives on the emulated robot
     python bench/bench_scale.py render              # scale.md and the plots from scale.json
 
 RNNPB part, per K: the first K generated gestures of the motion suite's TEST draw
@@ -19,6 +21,9 @@ curve` runs) for random behaviours of length 5, 10 and 20 over 4, 8 and 16 primi
 trial from which the greedy policy of every one of 10 runs is the behaviour (Table 2's settings,
 state design "step", on bad "continue"), over several seeds, beside an ideal learner that uses
 the same per-step good/bad perfectly.
+
+Robot part (`run_robot`): the same question through the real bus between real processes, with the
+simulated instructor watching the emulated robot instead of a judge that knows the target.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ import os
 import resource
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -229,6 +235,152 @@ def run_compose(repeats: int, runs: int = 10, cells: list[tuple[int, int]] | Non
             _merge("compose", out)  # cell by cell: a long run keeps what it has
 
 
+# ---------------------------------------------------------------- composition on the emulated robot
+def run_robot(design: str = "step", seconds: float = 1.5, K: int = 8, length: int = 10, seed: int = 0,
+              max_trials: int = 60, budget_s: float = 1500.0) -> dict:
+    """A behaviour of `length` over `K` primitives learned on the emulated robot, through the bus
+    between real processes (the stack `palro demo` starts: router, emulator, recorder, trainer,
+    generator, coordinator; then the simulated instructor). The takes: the first K TEST gestures
+    of the motion suite, cut to their first `seconds` s (the generator plays at real time and has no
+    faster option, so plays are shortened as `palro demo`'s compose stage does); `palro train`'s
+    model of them (trainer service, iterations by the sizing rule). The behaviour: the random one
+    the offline cell K/length draws first (seed 0). Learning stops when the greedy policy has been
+    the behaviour after two trials in a row (or at `max_trials`, or `budget_s` of learning)."""
+    import tempfile
+
+    import motion_suite as ms
+    from palro.v1 import coordinator_pb2, robot_pb2, trainer_pb2
+    from palro_svc import bus
+    from palro_svc.bus.keys import RobotKeys
+    from palro_svc.coordinator.client import CoordinatorClient
+    from palro_svc.coordinator.play import play_greedy
+    from palro_svc.jobs.stack import LocalStack
+    from palro_svc.recorder.client import TakesClient
+    from palro_svc.trainer.client import start_training
+
+    names = list(ms.generated("test", K))
+    target = np.random.default_rng([K, length, seed]).integers(0, K, size=length).tolist()  # run_compose's draw
+    task = f"scale-{K}x{length}"
+    tmp = Path(tempfile.mkdtemp(prefix="bench-scale-robot-"))
+    loads = [os.getloadavg()]
+    t_start = time.monotonic()
+    with LocalStack(tmp / "logs") as stack:
+        for svc in bus.stack_services():
+            stack.start(svc, extra_env={"PALRO_DATA": str(tmp / "data")})
+        with bus.open_session(stack.bus_config) as s:
+            stack.wait_alive(s, bus.stack_services(), timeout=120)
+            takes = TakesClient(s, "r1", timeout=15.0)
+            for n in names:
+                t, x = ms.gesture(n)
+                keep = t <= seconds + 1e-9
+                takes.put_arrays(n, t[keep], x[keep], list(ms.NAMES), overwrite=True)
+            t_train = time.monotonic()
+            job = start_training(s, trainer_pb2.TrainRequest(takes=names, robot="r1", preset="exp1", optimizer="adam",
+                                                             iterations=0, seed=seed, name=task))
+            if job.state != "done":
+                raise SystemExit(f"training {job.job_id} {job.state}: {job.error}")
+            train_s = time.monotonic() - t_train
+            print(f"trained {job.model_id}: {job.iteration} it, RMSE {job.rmse:.4f}, {train_s:.0f} s", file=sys.stderr,
+                  flush=True)
+            stack.start("instructor", "--target", ",".join(str(a + 1) for a in target), "--model", job.model_id,
+                        "--task", task)
+            stack.wait_alive(s, ["instructor"])
+            lower, upper = np.asarray(ms.LOWER), np.asarray(ms.UPPER)
+            lock = threading.Lock()
+            results: list = []
+            seen = {"fell": 0, "max_tilt": 0.0, "clamped": [], "past_limit_rad": 0.0, "states": 0}
+
+            def on_trial(m):
+                if m.task == task:
+                    with lock:
+                        results.append(m)
+
+            def on_status(m):
+                with lock:
+                    seen["max_tilt"] = max(seen["max_tilt"], m.torso_tilt)
+                    seen["fell"] += 0 if m.upright else 1
+                    seen["clamped"].append(m.targets_clamped)
+
+            def on_state(m):
+                p = np.asarray(m.position)
+                with lock:
+                    seen["states"] += 1
+                    seen["past_limit_rad"] = max(seen["past_limit_rad"], float(np.max(np.maximum(lower - p, p - upper))))
+
+            keys = RobotKeys("r1")
+            subs = [bus.subscribe(s, keys.coordinator("trial"), coordinator_pb2.TrialResult, on_trial),
+                    bus.subscribe(s, keys.status, robot_pb2.RobotStatus, on_status),
+                    bus.subscribe(s, keys.state, robot_pb2.JointState, on_state)]
+            c = CoordinatorClient(s, "r1")
+            greedy_by_trial: list[list[str]] = []
+            t_learn, c_learn = time.monotonic(), time.process_time()
+            info = c.learn(coordinator_pb2.LearnRequest(task=task, length=length, model_id=job.model_id, trials=max_trials,
+                                                 state_design=design, on_bad="continue", seed=seed, new_model=True,
+                                                 reset=True, reward_timeout_s=30))
+            want = [list(info.actions)[a] for a in target]
+            stopped = None
+            while True:
+                st = c.state()
+                with lock:
+                    fresh = results[len(greedy_by_trial):]
+                for res in fresh:
+                    greedy_by_trial.append(list(c.show(task).greedy))
+                    print(f"{design} trial {res.trial}: {'ok' if res.success else '--'} greedy right: "
+                          f"{greedy_by_trial[-1] == want} ({time.monotonic() - t_learn:.0f} s, load "
+                          f"{os.getloadavg()[0]:.1f})", file=sys.stderr, flush=True)
+                    loads.append(os.getloadavg())
+                if stopped is None and (greedy_by_trial[-2:] == [want, want]
+                                        or time.monotonic() - t_learn > budget_s):
+                    stopped = len(greedy_by_trial)
+                    c.stop()
+                if st.task == task and st.phase in ("done", "idle") and time.monotonic() - t_learn > 2:
+                    break
+                time.sleep(0.3)
+            learn_s = time.monotonic() - t_learn
+            with lock:
+                fresh = results[len(greedy_by_trial):]
+            for _ in fresh:  # a trial that ended while stopping
+                greedy_by_trial.append(list(c.show(task).greedy))
+            info = c.show(task)
+            play = play_greedy(s, "r1", task)
+            for sub in subs:
+                sub.undeclare()
+    loads.append(os.getloadavg())
+    first = next((k + 1 for k in range(len(greedy_by_trial)) if all(g == want for g in greedy_by_trial[k:])), None)
+    wrong = sum((r > 0) != (p == want[k]) for res in results for k, (p, r) in enumerate(zip(res.played, res.rewards)))
+    steps = sum(len(res.played) for res in results)
+    clamped = seen["clamped"]
+    return {
+        "design": design, "K": K, "length": length, "seed": seed, "target": [a + 1 for a in target],
+        "take_seconds": seconds, "model_id": job.model_id, "train_iterations": int(job.iteration),
+        "train_rmse": float(job.rmse), "train_s": train_s, "trials": int(info.trials), "steps": steps,
+        "first_greedy_right": first, "greedy_right": list(info.greedy) == want, "learn_s": learn_s,
+        "learn_s_per_trial": learn_s / max(1, int(info.trials)), "bench_cpu_s": time.process_time() - c_learn,
+        "total_s": time.monotonic() - t_start, "instructor_wrong": wrong,
+        "timeouts": int(info.counters.timeouts), "stopped_at": stopped,
+        "load_avg": {"start": list(loads[0]), "end": list(loads[-1]), "max_1min": max(v[0] for v in loads),
+                     "mean_1min": float(np.mean([v[0] for v in loads]))},
+        "learning_max_tilt": seen["max_tilt"], "learning_not_upright_statuses": seen["fell"],
+        "targets_clamped": (clamped[-1] - clamped[0]) if clamped else None, "joint_states": seen["states"],
+        "past_limit_rad": seen["past_limit_rad"],
+        "played_right": list(play["sequence"]) == want, "played_upright": play["upright"],
+        "played_max_tilt": play["max_tilt"], "play_s": play["duration_s"], "figure": f"scale_robot_{design}{'' if seconds == 1.5 else f'_{seconds:g}s'}.png",
+        "trial_success": [bool(x) for x in info.trial_success], "greedy_right_by_trial": [g == want for g in greedy_by_trial],
+    }
+
+
+
+def _offline_runs(r: dict, runs: int = 10) -> dict:
+    """The same behaviour, design and seed without a robot (a judge that knows the target): the trial
+    from which each of `runs` runs' greedy policy is the behaviour, for comparison with the one robot run."""
+    from palro_svc.coordinator.qlearning import QConfig, learning_curve
+
+    cur = learning_curve([a - 1 for a in r["target"]], r["K"], runs=runs, trials=400, design=r["design"],
+                         on_bad="continue", cfg=QConfig(seed=r["seed"]))
+    firsts = [f for f in cur["per_run_first_greedy"] if f is not None]
+    return {"runs": runs, "solved": len(firsts), "median": float(np.median(firsts)) if firsts else None,
+            "min": min(firsts, default=None), "max": max(firsts, default=None)}
+
 # ---------------------------------------------------------------- report
 def plots(data: dict) -> list[str]:
     import matplotlib
@@ -271,7 +423,23 @@ def plots(data: dict) -> list[str]:
         fig.savefig(RESULTS / "scale_compose.png", dpi=110)
         plt.close(fig)
         made.append("scale_compose.png")
+    for r in data.get("robot", {}).values():
+        from palro_svc import figures
+
+        figures.learning_curve_png(RESULTS / r["figure"],
+                                   [("trial right (the instructor's judgement)", [float(x) for x in r["trial_success"]]),
+                                    ("greedy policy is the behaviour", [float(x) for x in r["greedy_right_by_trial"]])],
+                                   f"{r['length']} steps over {r['K']} primitives on the emulated robot, state {r['design']}, "
+                                   f"{r['take_seconds']:g} s plays",
+                                   paper_trial=None)
+        made.append(r["figure"])
     return made
+
+
+def _runs(o: dict | None) -> str:
+    if not o or o["median"] is None:
+        return "—"
+    return f"{o['median']:g} ({o['min']}-{o['max']}; {o['solved']}/{o['runs']} runs)"
 
 
 def render(data: dict) -> str:
@@ -330,6 +498,35 @@ def render(data: dict) -> str:
             f = (lambda v: "—" if v is None else f"{v:g}")
             L.append(f"| {c['primitives']} | {c['length']} | {c.get('design', 'step')} | {f(c['median'])} | {f(c['p90'])} | {f(c['max'])} | "
                      f"{c['solved']}/{c['repeats']} (cap {c['trials_cap']}) | {c['ideal_median']:g} | {c['ideal_max']} |")
+    rb = data.get("robot", {})
+    if rb:
+        r0 = next(iter(rb.values()))
+        L += ["", f"### On the emulated robot: {r0['length']} steps over {r0['K']} primitives, simulated instructor", "",
+              "`bench_scale.py robot [--design D]`: the stack `palro demo` starts (router, emulator `palro sim`, "
+              "recorder, trainer, generator, coordinator, each a process on the bus) and `palro instructor`, who "
+              "judges each step from the joint states against the teacher takes. Takes: the first "
+              f"{r0['K']} TEST gestures (5-7 s), cut to their first `plays s` (7: whole; the generator plays at "
+              "real time and has no faster option, so the shorter plays are cut as `palro demo` does); the model: `palro train`'s "
+              "(trainer service, iterations by the sizing rule); the behaviour: the cell's first random draw "
+              f"({'-'.join(map(str, r0['target']))}); Table 2, on bad continue, one run; stopped when the greedy "
+              "policy had been the behaviour after two trials in a row, then the greedy policy played once "
+              "(`palro compose play`).", "",
+              "| state design | plays s | trials | greedy = behaviour from trial | steps | instructor mistakes | timeouts | "
+              "learning wall s | s per trial | greedy played | upright (max tilt rad) | joint targets clamped / "
+              "past limits | load avg (1 min) mean / max | offline, this behaviour: runs' median (range) | offline cell median |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        for d in sorted(rb, key=lambda d: (rb[d]["take_seconds"], d != "step")):
+            r = rb[d]
+            d = r["design"]
+            off = co.get(f"{r['K']}/{r['length']}" if d == "step" else f"{r['K']}/{r['length']}/{d}", {}).get("median")
+            L.append(f"| {d} | {r['take_seconds']:g} | {r['trials']} | {r['first_greedy_right'] or '—'} | {r['steps']} | {r['instructor_wrong']} | "
+                     f"{r['timeouts']} | {r['learn_s']:.0f} | {r['learn_s_per_trial']:.1f} | "
+                     f"{'right' if r['played_right'] else 'WRONG'} ({r['play_s']:.0f} s) | "
+                     f"{'yes' if r['learning_not_upright_statuses'] == 0 and r['played_upright'] else 'NO'} "
+                     f"({max(r['learning_max_tilt'], r['played_max_tilt']):.3f}) | {r['targets_clamped']} / "
+                     f"{max(0.0, r['past_limit_rad']):.3f} rad | {r['load_avg']['mean_1min']:.1f} / "
+                     f"{r['load_avg']['max_1min']:.1f} | {_runs(r.get('offline'))} | {'—' if off is None else f'{off:g}'} |")
+        L += ["", "Learning curves: " + ", ".join(f"`{rb[d]['figure']}`" for d in rb) + "."]
     sp = data.get("speed")
     if sp:
         L += ["", "## Training speed: hand-written BPTT against the batched autograd loop of the same GRU-PB", "",
@@ -393,7 +590,20 @@ GAPS = """## Goals not met, and why (measured)
   "position", 16 × 20 solved 2 of 5 seeds within 300 trials: in the other three some run's greedy
   policy did not stay right to the end; not investigated.)
 - **A behaviour of length 10 over 8 primitives on the emulated robot with the simulated
-  instructor** (issue 19, §2) was not run: not in this round's brief.
+  instructor** (issue 19, §2): learned, one run per row of the table above. With plays cut to the
+  first 1.5 s of each gesture, state "step" (the coordinator's default): the greedy policy was the
+  behaviour from trial 32 (33 trials, 330 steps judged, 667 s of learning, 20 s a trial); "position":
+  from trial 7 (8 trials, 80 steps, 167 s). With the whole 5-7 s gestures, "position": from trial 7
+  (8 trials, 495 s, 62 s a trial; training 99 s). Each is within the spread of 10 runs without a
+  robot on the same behaviour (step 16-32, median 25; position 6-10, median 7): the bus, the
+  emulator and a judge that watches the robot cost no trials beyond it (step at its upper end,
+  position at its median). The instructor judged 1 of 490
+  steps wrongly; no reward timed out; the robot stayed upright (torso tilt ≤ 0.031 rad), no target
+  was clamped, no joint went past its limits; the greedy policy, played once, was the behaviour.
+  Not run: "step" with the whole gestures (at the measured 62 s a trial, ~33 trials would take
+  ~34 min; the generator streams at real time and has no faster option). The machine was shared
+  (load averages 8-23, peaks 37-45, on the 2 cores; the same 4400-iteration training of the cut
+  takes took 19 s at load 0.5 and 198 s at 25).
 """
 
 
@@ -408,6 +618,15 @@ def main(argv: list[str]) -> None:
         run_rnnpb(ks, add_at={8})
     elif what == "speed":
         run_speed()
+    elif what == "robot":  # robot [--design step|position] [--seconds S]: on the emulated robot, 8 x 10
+        design = argv[argv.index("--design") + 1] if "--design" in argv else "step"
+        seconds = float(argv[argv.index("--seconds") + 1]) if "--seconds" in argv else 1.5
+        res = run_robot(design, seconds)
+        out = dict(json.loads(OUT.read_text()).get("robot", {})) if OUT.exists() else {}
+        out[design if seconds == 1.5 else f"{design}/{seconds:g}s"] = res
+        for r in out.values():
+            r.setdefault("offline", _offline_runs(r))
+        _merge("robot", out)
     elif what == "compose":  # compose [REPEATS [P/L ... [--cap N]]]
         cap = int(argv[argv.index("--cap") + 1]) if "--cap" in argv else 0
         cells = [tuple(int(v) for v in a.split("/")) for a in argv[2:] if "/" in a]
