@@ -5,8 +5,6 @@ from __future__ import annotations
 import json
 import os
 import platform
-import signal
-import socket
 import subprocess
 import sys
 import time
@@ -14,36 +12,27 @@ from pathlib import Path
 
 import numpy as np
 
+# PALRO and free_port: the benches import them from here.
+from palro_svc.jobs.stack import PALRO, free_port, spawn, stack_env, stop_processes, wait_listening  # noqa: F401
+
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "bench" / "results"
-PALRO = [sys.executable, "-m", "palro_cli.main"]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Stack:
-    """A router on a free loopback port and services started on it."""
+    """A router on a free loopback port and services started on it, as `palro
+    up` starts them (palro_svc/jobs/stack.py: each dies with the bench); their
+    output is discarded. `procs` takes any process to stop at close."""
 
     def __init__(self):
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
-        self.env = dict(os.environ, PALRO_CONNECT=self.endpoint, PALRO_MODE="client", PYTHONUNBUFFERED="1")
+        self.env = stack_env(self.endpoint)
         self.procs: list[subprocess.Popen] = []
         self.start("router", "--listen", self.endpoint)
-        port = int(self.endpoint.rsplit(":", 1)[1])
-        deadline = time.monotonic() + 10
-        while time.monotonic() < deadline:
-            with socket.socket() as s:
-                if s.connect_ex(("127.0.0.1", port)) == 0:
-                    break
-            time.sleep(0.05)
+        wait_listening(int(self.endpoint.rsplit(":", 1)[1]), 10.0, self.procs)
 
     def start(self, *args: str) -> subprocess.Popen:
-        p = subprocess.Popen(PALRO + list(args), env=self.env, cwd=ROOT, stdout=subprocess.DEVNULL,
-                             stderr=subprocess.DEVNULL, start_new_session=True)
+        p = spawn(list(args), self.env, None, cwd=ROOT)
         self.procs.append(p)
         return p
 
@@ -56,14 +45,8 @@ class Stack:
         return BusConfig(mode="client", connect=[self.endpoint])
 
     def close(self):
-        for p in reversed(self.procs):
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGINT)
-        for p in self.procs:
-            try:
-                p.wait(8)
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
+        stop_processes([(" ".join(map(str, p.args[len(PALRO):len(PALRO) + 1])) or str(p.pid), p)
+                        for p in self.procs])
 
     def __enter__(self):
         return self

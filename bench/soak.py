@@ -151,6 +151,18 @@ def put_takes(session, seconds: float) -> None:
         client.put_arrays(name, t, ch.sample_times(t), JOINT_NAMES, overwrite=True)
 
 
+def bench_model(session, what: str) -> str:
+    """The takes put and a small model trained on them (150 iterations): the
+    model a bench plays and learns with. Its id."""
+    from palro_svc.trainer.client import start_training
+
+    put_takes(session, seconds=2.0)
+    job = start_training(session, trainer_pb2.TrainRequest(takes=TAKES, iterations=150, seed=1))
+    if job.state != "done":
+        raise SystemExit(f"training the {what}'s model failed: {job.error or job.state}")
+    return job.model_id
+
+
 class RecorderLoop(threading.Thread):
     """Takes of `take_s` back to back; all but the newest `keep` deleted."""
 
@@ -280,17 +292,12 @@ def main() -> int:
             pids[svc] = stack.start(*args, "--robot", ROBOT, name=svc).pid
         with bus.open_session(stack.bus_config) as s:
             stack.wait_alive(s, SERVICES)
-            from palro_svc.trainer.client import start_training
-
-            put_takes(s, seconds=2.0)
-            job = start_training(s, trainer_pb2.TrainRequest(takes=TAKES, iterations=150, seed=1))
-            if job.state != "done":
-                raise SystemExit(f"training the soak's model failed: {job.error or job.state}")
+            model_id = bench_model(s, "soak")
             pids["instructor"] = stack.start("instructor", "--robot", ROBOT, "--target", "1,2,3",
-                                             "--model", job.model_id).pid
+                                             "--model", model_id).pid
             stack.wait_alive(s, ["instructor"])
             bus.call(s, KEYS.coordinator("learn"), coordinator_pb2.LearnRequest(
-                task="soak", length=3, model_id=job.model_id, trials=0, reward_timeout_s=10.0, seed=1),
+                task="soak", length=3, model_id=model_id, trials=0, reward_timeout_s=10.0, seed=1),
                 coordinator_pb2.TaskInfo, 30)
             long_job = bus.call(s, TRAINER_TRAIN, trainer_pb2.TrainRequest(takes=TAKES, iterations=1_000_000, seed=2),
                                 trainer_pb2.JobStatus, 60)

@@ -36,7 +36,7 @@ OTHER = {
 VOICES = {
     # The tune split spans the speeds of the held-out one (and slower): the
     # word's duration is a rejection feature, fitted here. en-us at 120 wpm is
-    # the simulated instructor's voice (palro_svc/voice/instruct.py).
+    # the simulated instructor's voice (palro_svc/voice/simulated.py).
     "tune": [Voice("en-us", 150, 50), Voice("en-gb+m3", 175, 40), Voice("en-us+f2", 140, 65),
              Voice("en-gb-x-rp+f4", 190, 55), Voice("en-us+m2", 115, 45), Voice("en-gb+f5", 215, 60),
              Voice("en-us", 120, 50)],

@@ -24,7 +24,8 @@ from bench.common import Stack  # noqa: E402
 from palro_svc import bus  # noqa: E402
 from palro_svc.bus.keys import RobotKeys  # noqa: E402
 from palro_svc.coordinator.qlearning import QConfig  # noqa: E402
-from palro_svc.voice import instruct  # noqa: E402
+from palro_svc.coordinator import instructions as instruct  # noqa: E402
+from palro_svc.voice.simulated import LISTENER_SYNONYMS, SimulatedInstructor  # noqa: E402
 
 
 def run(runs: int = 10, max_trials: int = 60) -> dict:
@@ -34,7 +35,7 @@ def run(runs: int = 10, max_trials: int = 60) -> dict:
     per_run, final_right, said, heard_instr = [], [], 0, 0
     t0 = time.time()
     try:
-        syn = [a for s in instruct.LISTENER_SYNONYMS for a in ("--synonym", s)]
+        syn = [a for s in LISTENER_SYNONYMS for a in ("--synonym", s)]
         stack.start("listen", "--watch", str(spool), *syn)
         with bus.open_session(stack.bus_config()) as s:
             deadline = time.monotonic() + 30
@@ -45,7 +46,7 @@ def run(runs: int = 10, max_trials: int = 60) -> dict:
                 order = list(np.random.default_rng(100 + r).permutation(actions))
                 cfg = instruct.InstructConfig(bus=stack.bus_config(), actions=order, q=QConfig(seed=r),
                                               trials=max_trials, play=False, reward_timeout_s=10.0)
-                sim = instruct.SimulatedInstructor(spool, instruct.INSTRUCTIONS, instruct.INTENDED, seed=r)
+                sim = SimulatedInstructor(spool, instruct.INSTRUCTIONS, instruct.INTENDED, seed=r)
                 q, hist = instruct.learn(s, cfg, threading.Event(), sim)
                 said += sim.n
                 learned_at = next((i + 1 for i, h in enumerate(hist) if h.greedy_right), None)

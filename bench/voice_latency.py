@@ -38,7 +38,7 @@ def measure(n: int = 48, extra: tuple[str, ...] = ()) -> dict:
     rewards: list[int] = []
     ends: list[int] = []
     try:
-        from palro_svc.voice.instruct import LISTENER_SYNONYMS
+        from palro_svc.voice.simulated import LISTENER_SYNONYMS
 
         syn = [a for x in LISTENER_SYNONYMS for a in ("--synonym", x)]
         stack.start("listen", "--watch", str(spool), "--realtime", *syn, *extra)

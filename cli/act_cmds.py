@@ -76,7 +76,7 @@ def act(
     with busmod.open_session(bus) as session:
         if stop:
             st = busmod.call(session, keys.generator("stop"), generator_pb2.StopRequest(),
-                             generator_pb2.GeneratorStatus)
+                             generator_pb2.GeneratorStatus, service="generator")
             console.print(f"stopped; robot holding. last play {st.last_stopped_id or '-'}")
             return
         names = list(primitives or []) + [s.strip() for s in sequence.split(",") if s.strip()]
@@ -88,7 +88,8 @@ def act(
         req = generator_pb2.PlayRequest(model_id=info.model_id, primitives=names, pb=raw_pb, teacher_ratio=r,
                                         queue=queue, tag="cli")
         if no_wait:
-            rep = busmod.call(session, keys.generator("play"), req, generator_pb2.PlayReply, timeout=60)
+            rep = busmod.call(session, keys.generator("play"), req, generator_pb2.PlayReply, timeout=60,
+                              service="generator")
             console.print(f"play {rep.play_id}: {', '.join(rep.primitives)} ({rep.duration_s:.1f}s)")
             return
         with Live(console=console, refresh_per_second=8) as live:

@@ -1,4 +1,4 @@
-"""`palro secure init DIR`: the secure profile's CA, certificates and configs."""
+"""`palro secure init|rotate|revoke`: the secure profile's CA, certificates and configs."""
 
 from __future__ import annotations
 
@@ -45,3 +45,52 @@ def init(
     console.print(f"{ca} ({profile.dir / 'pki' / 'ca.pem'}; keep pki/ca.key offline). Clients connect to "
                   f"{profile.endpoint}.\nStart the stack: palro up --secure {profile.dir}\n"
                   f"Or one process: palro <command> --zenoh-config {profile.dir}/<role>.json5")
+
+
+ProfileDir = Annotated[Path, typer.Argument(help="the `palro secure init` folder (it holds the CA key)")]
+RoleArg = Annotated[str, typer.Argument(help="the role (`generator`) or its id (`generator.r1`)")]
+RobotOpt = Annotated[Optional[str], typer.Option(
+    "--robot", help="the robot of a robot-bound role (default: the profile's only robot)")]
+
+
+def _router_hint(directory: Path) -> str:
+    return (f"router.json5 changed: a running `palro router --zenoh-config {directory}/router.json5` "
+            f"rereads it now (clients reconnect within seconds); copy it to the router's machine if elsewhere.")
+
+
+@secure_app.command("rotate")
+@cli_errors
+def rotate(
+    directory: ProfileDir,
+    role: RoleArg,
+    robot: RobotOpt = None,
+    days: Annotated[int, typer.Option(help="certificate validity, days")] = 825,
+) -> None:
+    """Give one role a new key and certificate; the router then refuses its old one.
+
+    Also lifts a `revoke`. Restart that role's process with its new config; the others go on.
+    """
+    from palro_svc.bus import secure
+
+    issued = secure.rotate(directory, role, robot=robot, days=days)
+    console.print(f"{issued.role_id}: new key and certificate {issued.common_name} (generation "
+                  f"{issued.generation}) in {issued.config}; the router refuses the older ones.")
+    if issued.role_id != "router":
+        console.print(f"Restart the {issued.role_id} process with that file (copy it to its machine if elsewhere).")
+    console.print(_router_hint(directory))
+
+
+@secure_app.command("revoke")
+@cli_errors
+def revoke(
+    directory: ProfileDir,
+    role: RoleArg,
+    robot: RobotOpt = None,
+) -> None:
+    """Refuse every key of one role (a stolen laptop, a retired machine) until `rotate` gives it a new one."""
+    from palro_svc.bus import secure
+
+    issued = secure.revoke(directory, role, robot=robot)
+    console.print(f"{issued.role_id}: revoked; the router admits no key of it until "
+                  f"`palro secure rotate {directory} {issued.role_id}`.")
+    console.print(_router_hint(directory))

@@ -224,9 +224,10 @@ def instruct_learn(
 ) -> None:
     """Learn which behaviour each instruction asks for: say (or `palro say`) an instruction, the robot
     tries a behaviour, say good or bad (or `palro reward`)."""
+    from palro_svc.coordinator import instructions as instruct
     from palro_svc.coordinator.qlearning import QConfig
     from palro_svc.lifecycle import install_stop_signals, setup_logging
-    from palro_svc.voice import instruct
+    from palro_svc.voice.simulated import SimulatedInstructor
 
     setup_logging("instruct")
     stop = install_stop_signals()
@@ -240,7 +241,7 @@ def instruct_learn(
             names, model_id = [p.name for p in info.primitives], info.model_id
         cfg = instruct.InstructConfig(bus=bus, actions=names, model_id=model_id, q=QConfig(seed=seed), trials=trials,
                                       play=play, table=_table_path(table), stop_when_learned=simulate is not None)
-        sim = instruct.SimulatedInstructor(simulate, cfg.instructions, instruct.INTENDED, seed=seed or 0) if simulate else None
+        sim = SimulatedInstructor(simulate, cfg.instructions, instruct.INTENDED, seed=seed or 0) if simulate else None
         if sim is None:
             console.print(f"say an instruction ({', '.join(cfg.instructions)}), then good or bad after the robot's try")
 
@@ -275,8 +276,8 @@ def instruct_run(
     bus: busmod.BusConfig,
 ) -> None:
     """Listen, and do what is asked with the learned mapping."""
+    from palro_svc.coordinator import instructions as instruct
     from palro_svc.lifecycle import install_stop_signals, setup_logging
-    from palro_svc.voice import instruct
 
     setup_logging("instruct")
     stop = install_stop_signals()

@@ -2,24 +2,24 @@
 
 Each router listens on a free loopback port with multicast scouting off, so
 tests never see each other (or anything else on the machine). Services run as
-real `palro ...` subprocesses in their own process group and are stopped by
+real `palro ...` subprocesses in their own process group, started and stopped
+the way `palro up` does it (palro_svc/jobs/stack.py), and are stopped by
 signal at teardown; a hang fails the test through pytest-timeout.
 """
 
 from __future__ import annotations
 
-import os
-import signal
-import socket
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 
+# PALRO and free_port: the tests import them from here.
+from palro_svc.jobs.stack import (PALRO, free_port, signal_group, spawn, stack_env,  # noqa: F401
+                                  stop_processes, wait_listening)
+
 ROOT = Path(__file__).resolve().parent.parent
-PALRO = [sys.executable, "-m", "palro_cli.main"]
 
 
 # `make test-fast` runs `-m "not slow and not process and not netns and not
@@ -65,20 +65,9 @@ def pytest_collection_modifyitems(config, items):
                 item.add_marker(getattr(pytest.mark, MARKS_BY_FILE[key]))
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def wait_port(port: int, timeout: float = 10.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.05)
-    raise TimeoutError(f"nothing listens on port {port}")
+    if not wait_listening(port, timeout):
+        raise TimeoutError(f"nothing listens on port {port}")
 
 
 class Service:
@@ -87,29 +76,18 @@ class Service:
     def __init__(self, args: list[str], env: dict, log_path: Path):
         self.args = args
         self.log_path = log_path
-        self._log = open(log_path, "wb")
-        self.proc = subprocess.Popen(
-            PALRO + args, env=env, cwd=ROOT, stdout=self._log, stderr=subprocess.STDOUT,
-            start_new_session=True,
-        )
+        self.proc = spawn(args, env, log_path, cwd=ROOT)
 
     @property
     def log(self) -> str:
         return self.log_path.read_text(errors="replace")
 
     def signal(self, sig: int) -> None:
-        if self.proc.poll() is None:
-            os.killpg(self.proc.pid, sig)
+        signal_group(self.proc, sig)
 
     def stop(self, timeout: float = 8.0) -> int:
         """SIGINT, then SIGKILL if it does not exit in time. Returns the code."""
-        self.signal(signal.SIGINT)
-        try:
-            self.proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            self.signal(signal.SIGKILL)
-            self.proc.wait(5)
-        self._log.close()
+        stop_processes([(self.args[0], self.proc)], timeout)
         return self.proc.returncode
 
 
@@ -120,17 +98,11 @@ class Stack:
         self.tmp = tmp
         self.port = free_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
-        self.env = dict(os.environ)
-        self.env.update(
-            PALRO_CONNECT=self.endpoint,
-            PALRO_MODE="client",
-            PALRO_DATA=str(tmp / "data"),
-            PYTHONUNBUFFERED="1",
-            # Services die with this pytest process even if it is killed
-            # (palro_svc.lifecycle.watch_parent).
-            PALRO_PARENT_PID=str(os.getpid()),
-        )
-        for k in ("PALRO_LISTEN", "PALRO_ZENOH_CONFIG", "PALRO_ROBOT", "PALRO_MULTICAST"):
+        # Clients of this router only; services die with this pytest process
+        # even if it is killed (PALRO_PARENT_PID, palro_svc.lifecycle.watch_parent).
+        self.env = stack_env(self.endpoint)
+        self.env["PALRO_DATA"] = str(tmp / "data")
+        for k in ("PALRO_ROBOT", "PALRO_MULTICAST"):
             self.env.pop(k, None)
         self.services: list[Service] = []
         self.router = self.start("router", "--listen", self.endpoint, name="router")

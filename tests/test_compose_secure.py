@@ -48,7 +48,9 @@ def test_every_service_joins_over_tls_with_its_own_roles_config(files):
         if name == "secure-init":
             continue
         env = svc["environment"]
-        assert "secure:/secure:ro" in svc["volumes"], name
+        # Only its own volume (its own role's file), read-only; the whole profile only in secure-init.
+        profile = [v for v in svc["volumes"] if v.startswith("secure") or ":/secure" in v]
+        assert profile == [f"secure-{name}:/secure:ro"], (name, svc["volumes"])
         if name == "router":
             assert svc["command"][:3] == ["router", "--zenoh-config", "/secure/router.json5"]
             assert svc["command"][4].startswith("tls/")
@@ -64,6 +66,8 @@ def test_every_service_joins_over_tls_with_its_own_roles_config(files):
         # Never the operator's certificate, and a robot's service only that robot's.
         assert env["PALRO_ZENOH_CONFIG"] == f"/secure/{secure.role_id(role, robot if bound else None)}.json5", name
     assert svcs["router"]["depends_on"]["secure-init"]["condition"] == "service_completed_successfully"
+    assert sorted(svcs["secure-init"]["volumes"]) == sorted(
+        ["secure:/secure:rw"] + [f"secure-{name}:/deploy/{name}:rw" for name in svcs if name != "secure-init"])
     if files is FILES_HOST:
         assert all(svcs[s]["environment"]["PALRO_CONNECT"].startswith("tls/127.0.0.1:") for s in STACK[1:])
         assert svcs["router"]["command"][4].startswith("tls/127.0.0.1:")
@@ -159,3 +163,48 @@ def test_the_secure_stack_refuses_viewers_and_strangers_and_runs_the_operators_d
     assert all(name in takes for name in TAKES), takes
     # The operator's targets did reach the robot (the viewer's refusal above was not a dead robot).
     assert mode_and_targets(sstack)[1] > accepted
+
+
+def _started(stack) -> dict[str, str]:
+    """Each running service's container start time."""
+    out = {}
+    for name in STACK:
+        cid = stack("ps", "-q", name).stdout.strip()
+        out[name] = subprocess.run(["docker", "inspect", "-f", "{{.State.StartedAt}}", cid], capture_output=True,
+                                   text=True, timeout=60, check=True).stdout.strip()
+    return out
+
+
+@pytest.mark.timeout(900)
+def test_each_container_holds_its_own_key_and_a_rotated_key_is_refused(sstack, tmp_path):
+    # Each container sees its own role's file only (the router also the viewer's, the cli the operator's and
+    # the viewer's); the CA and the other roles' keys stay in secure-init's volume.
+    robot = "r1"
+    own = {"router": "router.json5 viewer.json5", "sim": f"sim.{robot}.json5",
+           "recorder": f"recorder.{robot}.json5", "trainer": "trainer.json5",
+           "generator": f"generator.{robot}.json5", "coordinator": f"coordinator.{robot}.json5"}
+    for name in STACK:
+        if name in own:
+            assert sstack("exec", "-T", name, "ls", "/secure").stdout.split() == own[name].split(), name
+    # The viewer's key leaks: keep a copy, rotate it, give the services their files again.
+    (tmp_path / "old").mkdir()
+    old = sstack("run", "--rm", "-T", "--entrypoint", "cat", "secure-init", "/secure/viewer.json5").stdout
+    (tmp_path / "old" / "viewer.json5").write_text(old)
+    before = _started(sstack)
+    r = sstack("run", "--rm", "-T", "--entrypoint", "palro", "secure-init", "secure", "rotate", "/secure", "viewer")
+    assert "viewer#2" in r.stdout, r.stdout
+    sstack("run", "--rm", "-T", "secure-init")
+    # The router rereads its config: the new key works, the old one is refused; no other container restarted.
+    deadline = time.monotonic() + 120
+    while sstack("logs", "--no-color", "router").stdout.count("changed: restarting the router") < 1:
+        assert time.monotonic() < deadline, sstack.logs()
+        time.sleep(1)
+    time.sleep(3)  # the clients reconnect
+    assert sstack.cli("robot", "mode", role="viewer").stdout.strip() in ("hold", "follow", "teach")
+    line = one_line_error(sstack("run", "--rm", "-T", "-v", f"{tmp_path / 'old'}:/old:ro",
+                                 "-e", "PALRO_ZENOH_CONFIG=/old/viewer.json5", "cli", "robot", "mode",
+                                 check=False))
+    assert "may this certificate's role use it" in line, line
+    assert _started(sstack) == before
+    r = sstack.cli("health", *STACK)
+    assert "alive: " + ", ".join(STACK) in r.stdout

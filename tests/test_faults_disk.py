@@ -1,4 +1,5 @@
-"""Disk faults under the recorder: a full disk, and damaged take files.
+"""Disk faults under the recorder, the trainer's model store and the
+coordinator's Q tables: a full disk, and damaged files.
 
 The full disk is a real one: a small tmpfs mounted by the test (root only)
 as the stack's data dir, filled up to a few kilobytes before a take starts.
@@ -6,25 +7,31 @@ The take in progress is then committed as far as it got or refused with a
 clear error, the takes before it stay intact, and the recorder keeps
 serving — a new take records once there is room again. Damaged take files
 (truncated, random bytes) never stop the recorder from listing and serving
-the others.
+the others. The same for the trainer (its model store on a tmpfs of its
+own) and the coordinator (its tables on another): a save on a full disk is
+refused in one line, nothing stored before changes, the service serves on;
+a damaged model or table is refused as damaged, the others served.
 """
 
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import time
+from contextlib import contextmanager
 
 import numpy as np
 import pytest
 
-from palro.v1 import common_pb2, recorder_pb2
+from palro.v1 import common_pb2, coordinator_pb2, recorder_pb2, robot_pb2, trainer_pb2
 from palro_svc import bus
-from palro_svc.bus.keys import RobotKeys
-from palro_svc.errors import PalroError
+from palro_svc.bus.keys import MODELS_GET, MODELS_INFO, MODELS_LIST, RobotKeys
+from palro_svc.coordinator.client import CoordinatorClient
+from palro_svc.errors import Busy, NotFound, PalroError
 from palro_svc.recorder.client import TakesClient
-from tests.conftest import Stack
-from tests.learn_helpers import start_learning_stack
+from tests.conftest import Stack, wait_for
+from tests.learn_helpers import put_choreo_takes, start_learning_stack, train
 
 KEYS = RobotKeys("r1")
 
@@ -33,20 +40,27 @@ def _can_mount() -> bool:
     return os.geteuid() == 0 and subprocess.run(["which", "mount"], capture_output=True).returncode == 0
 
 
-@pytest.fixture
-def small_disk(tmp_path):
-    """tmp_path/data on a 2 MB tmpfs, unmounted at the end."""
+@contextmanager
+def tmpfs(path, size: str = "2m"):
+    """`path` (made if missing) on a small tmpfs, unmounted at the end."""
     if not _can_mount():
         pytest.skip("needs root to mount a tmpfs")
-    data = tmp_path / "data"
-    data.mkdir()
-    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(data)], capture_output=True, text=True)
+    path.mkdir(parents=True, exist_ok=True)
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)], capture_output=True,
+                       text=True)
     if r.returncode != 0:
         pytest.skip(f"cannot mount a tmpfs here: {r.stderr.strip()}")
     try:
-        yield data
+        yield path
     finally:
-        subprocess.run(["umount", "-l", str(data)], capture_output=True)
+        subprocess.run(["umount", "-l", str(path)], capture_output=True)
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """tmp_path/data on a 2 MB tmpfs."""
+    with tmpfs(tmp_path / "data") as data:
+        yield data
 
 
 def free_bytes(path) -> int:
@@ -166,3 +180,181 @@ def test_damaged_take_files_never_stop_the_recorder(stack):
         assert {d.name for d in listing.damaged} == {"truncated", "empty"}
         assert [m.name for m in listing.takes] == ["good"]
         assert recorder.proc.poll() is None, recorder.log
+
+
+# -- the trainer's models and the coordinator's tables ---------------------------
+
+PRIMS = ["exp1_a_turn_left_shake_hands", "exp1_d_raise_left_hand_pose"]
+
+
+@pytest.fixture(scope="module")
+def learned(tmp_path_factory):
+    """A trained two-primitive model and an idle coordinator, with the model
+    store and the coordinator's tables each on a small tmpfs."""
+    if not _can_mount():
+        pytest.skip("needs root to mount a tmpfs")
+    tmp = tmp_path_factory.mktemp("learned")
+    with tmpfs(tmp / "data" / "models") as models, tmpfs(tmp / "data" / "r1" / "coordinator") as tables:
+        stack = Stack(tmp)
+        try:
+            start_learning_stack(stack, "sim --fixed-base", "recorder", "trainer")
+            put_choreo_takes(stack, PRIMS, seconds=2.0)
+            stack.model = train(stack, PRIMS, iterations=30).split()[0]
+            start_learning_stack(stack, "generator", "coordinator")
+            stack.models, stack.tables = models, tables
+            yield stack
+            for svc in stack.services:
+                assert svc.proc.poll() is None, svc.log
+                assert "Traceback" not in svc.log, svc.log
+        finally:
+            stack.close()
+
+
+def learn_and_stop(c: CoordinatorClient, task: str, model_id: str, reset: bool = False) -> None:
+    c.learn(coordinator_pb2.LearnRequest(task=task, length=2, model_id=model_id, reset=reset))
+    c.stop()
+    wait_for(lambda: c.state().phase in ("idle", "done"), 30, 0.1, "the coordinator idle")
+
+
+def model_files(stack, model_id) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in (stack.models / model_id).iterdir()}
+
+
+@pytest.mark.timeout(300)
+def test_a_full_disk_refuses_a_model_or_table_save_and_keeps_what_was_saved(learned):
+    stack = learned
+    with bus.open_session(stack.bus_config()) as s:
+        c = CoordinatorClient(s, "r1")
+        learn_and_stop(c, "t1", stack.model)
+        table = stack.tables / "t1" / f"{stack.model}.json"
+        table_before, model_before = table.read_bytes(), model_files(stack, stack.model)
+        fill(stack.models, leave=0)
+        fill(stack.tables, leave=0)
+        try:
+            # The trainer: the job trains, its model cannot be saved.
+            r = stack.run("train", *PRIMS, "--iterations", "20", timeout=240)
+            print("train on a full disk:", r.returncode, r.stderr.strip())
+            assert r.returncode == 1 and "Traceback" not in r.stderr, r.stdout + r.stderr
+            assert "No space left" in r.stderr and "cannot save model" in r.stderr, r.stderr
+            assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+            listing = bus.call(s, MODELS_LIST, common_pb2.Empty(), trainer_pb2.ModelList, 10)
+            assert [m.model_id for m in listing.models] == [stack.model]
+            blob = bus.call(s, MODELS_GET, trainer_pb2.ModelRef(model_id="latest"), trainer_pb2.ModelBlob, 30)
+            assert blob.data == model_before["model.pt"]
+            assert model_files(stack, stack.model) == model_before
+            # No partial model left behind.
+            assert {p.name for p in stack.models.iterdir()} == {"filler", stack.model}
+
+            # The coordinator: a new task cannot be saved, the old one is as it was.
+            with pytest.raises(Busy) as err:
+                c.learn(coordinator_pb2.LearnRequest(task="t2", length=2, model_id=stack.model))
+            print("learn on a full disk:", err.value)
+            assert "No space left" in str(err.value) and "t2" in str(err.value), err.value
+            assert c.state().phase in ("idle", "done")
+            assert [t.task for t in c.tasks()] == ["t1"]
+            assert c.show("t1").model_id == stack.model
+            assert table.read_bytes() == table_before
+        finally:
+            (stack.models / "filler").unlink()
+            (stack.tables / "filler").unlink()
+        # Room again: both save.
+        new = train(stack, PRIMS, iterations=20).split()[0]
+        assert new != stack.model
+        listing = bus.call(s, MODELS_LIST, common_pb2.Empty(), trainer_pb2.ModelList, 10)
+        assert [m.model_id for m in listing.models] == [stack.model, new]
+        learn_and_stop(c, "t2", stack.model)
+        assert sorted(t.task for t in c.tasks()) == ["t1", "t2"]
+
+
+@pytest.mark.timeout(240)
+def test_damaged_models_and_tables_are_refused_as_damaged_and_hide_nothing(learned):
+    stack = learned
+    rng = np.random.default_rng(2)
+    with bus.open_session(stack.bus_config()) as s:
+        c = CoordinatorClient(s, "r1")
+        learn_and_stop(c, "good", stack.model)
+        good = bus.call(s, MODELS_INFO, trainer_pb2.ModelRef(model_id="latest"), trainer_pb2.ModelInfo, 10).model_id
+        # Models: a truncated blob, random bytes for both files, a missing blob.
+        src = stack.models / stack.model
+        for bad in ("m0090-truncated", "m0091-random", "m0092-noblob"):
+            shutil.copytree(src, stack.models / bad)
+            info = trainer_pb2.ModelInfo.FromString((src / "info.pb").read_bytes())
+            info.model_id = bad
+            (stack.models / bad / "info.pb").write_bytes(info.SerializeToString())
+        blob = (src / "model.pt").read_bytes()
+        (stack.models / "m0090-truncated" / "model.pt").write_bytes(blob[: len(blob) // 2])
+        (stack.models / "m0091-random" / "info.pb").write_bytes(rng.bytes(300))
+        (stack.models / "m0091-random" / "model.pt").write_bytes(rng.bytes(5000))
+        (stack.models / "m0092-noblob" / "model.pt").unlink()
+        listing = bus.call(s, MODELS_LIST, common_pb2.Empty(), trainer_pb2.ModelList, 10)
+        assert "m0090-truncated" not in [m.model_id for m in listing.models]
+        assert good in [m.model_id for m in listing.models]
+        # `latest` is the newest model that can be served.
+        latest = bus.call(s, MODELS_INFO, trainer_pb2.ModelRef(model_id="latest"), trainer_pb2.ModelInfo, 10)
+        assert latest.model_id == good
+        for bad in ("m0090-truncated", "m0091-random", "m0092-noblob"):
+            for key, reply in ((MODELS_GET, trainer_pb2.ModelBlob), (MODELS_INFO, trainer_pb2.ModelInfo)):
+                with pytest.raises(NotFound) as err:
+                    bus.call(s, key, trainer_pb2.ModelRef(model_id=bad), reply, 30)
+                assert "damaged" in str(err.value), err.value
+            r = stack.run("models", "show", bad)
+            assert r.returncode == 1 and "damaged" in r.stderr and "Traceback" not in r.stderr, r.stderr
+        print("damaged model:", str(err.value))
+        r = stack.run("models", "list")
+        assert r.returncode == 0 and good in r.stdout and "m0090" not in r.stdout, r.stdout + r.stderr
+
+        # Tables: random bytes, a truncated record, a damaged pointer.
+        record = (stack.tables / "good" / f"{stack.model}.json").read_bytes()
+        for task in ("random", "truncated", "pointer"):
+            shutil.copytree(stack.tables / "good", stack.tables / task)
+        (stack.tables / "random" / f"{stack.model}.json").write_bytes(rng.bytes(3000))
+        (stack.tables / "truncated" / f"{stack.model}.json").write_bytes(record[: len(record) // 2])
+        (stack.tables / "pointer" / "current.json").write_bytes(b"\x00\xff{")
+        assert "good" in [t.task for t in c.tasks()]
+        assert not {"random", "truncated", "pointer"} & {t.task for t in c.tasks()}
+        for task in ("random", "truncated", "pointer"):
+            with pytest.raises(NotFound) as err:
+                c.show(task)
+            assert "damaged" in str(err.value), err.value
+            r = stack.run("compose", "show", task)
+            assert r.returncode == 1 and "damaged" in r.stderr and "Traceback" not in r.stderr, r.stderr
+        print("damaged table:", str(err.value))
+        # A damaged table is learned afresh on request; the good one is served.
+        learn_and_stop(c, "random", stack.model, reset=True)
+        assert c.show("random").model_id == stack.model
+        assert c.show("good").model_id == stack.model
+
+
+@pytest.mark.timeout(120)
+def test_a_primitive_that_is_no_name_nor_index_is_a_bad_request(learned):
+    from palro.v1 import generator_pb2
+
+    with bus.open_session(learned.bus_config()) as s:
+        for ref, code in (("9" * 100, "bad_request"), ("²", "bad_request"), ("٣", "bad_request"),
+                          ("99", "not_found"), ("nope", "not_found")):
+            with pytest.raises(PalroError) as err:
+                bus.call(s, KEYS.generator("play"), generator_pb2.PlayRequest(model_id=learned.model, primitives=[ref]),
+                         generator_pb2.PlayReply, 30)
+            assert err.value.code == code, (ref, err.value.code, str(err.value))
+            assert len(str(err.value)) < 300, str(err.value)
+
+
+@pytest.mark.timeout(60)
+def test_the_take_store_listing_skips_a_truncated_take(tmp_path):
+    from palro_svc.recorder.store import TakeStore
+
+    store = TakeStore(tmp_path / "takes")
+    try:
+        for name in ("good", "cut"):
+            rec = store.begin(recorder_pb2.TakeMeta(name=name, robot_id="r1", joint_names=["a", "b"]))
+            for i in range(200):
+                rec.write(robot_pb2.JointState(stamp_ns=1_700_000_000_000_000_000 + i * 10_000_000, seq=i + 1,
+                                               position=[0.01 * i, -0.01 * i]), 0)
+            rec.commit()
+        path = store.path("cut")
+        blob = path.read_bytes()
+        for cut in (len(blob) // 2, len(blob) - 10, 8):  # mcap's EndOfFile, a torn summary, a bare magic
+            path.write_bytes(blob[:cut])
+            assert [m.name for m in store.list()] == ["good"], cut
+    finally:
+        store.close()

@@ -8,6 +8,7 @@ hidden by a local import is still one in the design.
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -157,3 +158,24 @@ def test_the_floor_check_sees_an_arrow_back_up():
     graph = {"palro_svc.bus.session": {"palro_svc.errors"}, "palro_svc.errors": {"palro_svc.robot.model"},
              "palro_svc.robot.model": set()}
     assert _arrows_back_up(graph) == {("palro_svc.errors", "palro_svc.robot.model")}
+
+
+# "is `palro X` running?" is written once, in bus/registry.py (running_hint;
+# bus.call(..., service=X) uses it). Files still writing their own, with who moves it:
+OWN_HINTS: dict[str, str] = {}
+
+
+def _hand_written_hints() -> set[str]:
+    out = set()
+    for path in _modules().values():
+        rel = str(path.relative_to(ROOT))
+        if rel != "palro_svc/bus/registry.py" and re.search(r"is `palro [a-z]", path.read_text()):
+            out.add(rel)
+    return out
+
+
+def test_the_running_hint_is_written_once():
+    own = _hand_written_hints() - set(OWN_HINTS)
+    assert not own, f"write bus.call(..., service=NAME) or bus.running_hint(NAME) instead: {sorted(own)}"
+    gone = set(OWN_HINTS) - _hand_written_hints()
+    assert not gone, f"no longer writes its own hint, delete it from OWN_HINTS: {sorted(gone)}"

@@ -14,7 +14,8 @@ import time
 
 import pytest
 
-from palro_svc.voice import instruct
+from palro_svc.coordinator import instructions as instruct
+from palro_svc.voice.simulated import LISTENER_SYNONYMS
 from palro_svc.voice.synth import espeak_available
 from tests.conftest import wait_for
 
@@ -27,7 +28,7 @@ ACTIONS = ["exp2_c_handclap", "exp2_a_shake_hand", "exp2_b_raise_both_hands"]
 def test_instructions_are_learned_by_voice_and_then_obeyed(stack, tmp_path):
     spool = tmp_path / "spool"
     table = tmp_path / "table.json"
-    syn = [a for s in instruct.LISTENER_SYNONYMS for a in ("--synonym", s)]
+    syn = [a for s in LISTENER_SYNONYMS for a in ("--synonym", s)]
     stack.start("listen", "--watch", str(spool), *syn, name="listener")
     from palro_svc import bus
 
@@ -64,7 +65,7 @@ def test_exp2_by_voice_with_a_trained_model_playing_on_the_robot(stack, tmp_path
     put_choreo_takes(stack, takes, seconds=2.0)
     model_id = train(stack, takes, "--preset", "exp2", iterations=60)
     spool = tmp_path / "spool"
-    syn = [a for s in instruct.LISTENER_SYNONYMS for a in ("--synonym", s)]
+    syn = [a for s in LISTENER_SYNONYMS for a in ("--synonym", s)]
     stack.start("listen", "--watch", str(spool), *syn, name="listener")
     start_learning_stack(stack, "generator --rate 100")
     from palro_svc import bus

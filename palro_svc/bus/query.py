@@ -17,6 +17,7 @@ from google.protobuf.message import Message
 
 from palro.v1 import common_pb2
 from palro_svc.bus.codec import Refusals, decode, encoding_of
+from palro_svc.bus.registry import running_hint
 from palro_svc.bus.session import CONFIGURED_SESSIONS, _one_line
 from palro_svc.errors import BadRequest, BusError, PalroError, remote_error
 
@@ -110,12 +111,14 @@ def call(
     request: Message | None,
     reply_type: type[R],
     timeout: float = 5.0,
+    service: str | None = None,
 ) -> R:
     """Query one service and return its decoded reply.
 
     Raises the remote domain error (a RemoteError that is also, say, a
     NotFound, with the remote error's code) on an error reply and
-    BusError when nobody answers within `timeout` seconds.
+    BusError when nobody answers within `timeout` seconds; `service`, its
+    name in bus/registry.py, lets that message say how to start it.
     """
     kwargs = {}
     if request is not None:
@@ -132,8 +135,9 @@ def call(
             raise remote_error(key, "internal", text or "error reply") from None
         # Outside the try: a remote bad_request is itself a BadRequest.
         raise remote_error(key, e.code or "internal", e.message or "error reply")
+    who = f"the {service} does not answer" if service else "no answer"
+    ask = running_hint(service).rstrip("?") if service else "is the service running"
     if id(session) in CONFIGURED_SESSIONS:
         # The router's access control drops a query it refuses, unanswered.
-        raise BusError(f"no answer on {key} within {timeout:g}s: is the service running, "
-                       "and may this certificate's role use it?")
-    raise BusError(f"no answer on {key} within {timeout:g}s: is the service running?")
+        ask += ", and may this certificate's role use it"
+    raise BusError(f"{who} on {key} within {timeout:g}s: {ask}?")

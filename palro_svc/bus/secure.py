@@ -11,7 +11,8 @@ mutual TLS and a default-deny access control list keyed by certificate.
     DIR/trainer.json5         services not tied to one robot
     DIR/<service>.<robot>.json5   services of one robot (sim, recorder, ...)
     DIR/pki/                  the CA (ca.key: keep it offline) and each role's
-                              certificate and key as PEM files
+                              certificate and key as PEM files; issued.json,
+                              each role's key generation (see rotation below)
 
 Each role config is one self-contained file (the CA, the role's certificate
 and key inlined as base64), so deploying a role to a machine is copying one
@@ -34,6 +35,18 @@ and egress `put`, serving needs ingress `declare_queryable` and `reply` and
 egress `query`, querying needs ingress `query` and egress `reply`. Anything
 not allowed is dropped by the router: a refused put never reaches the
 robot; a refused query gets no reply at all.
+
+Rotation and revocation (`palro secure rotate|revoke ROLE`): zenoh 1.10's
+TLS takes no certificate revocation list and its router cannot change its
+access control while it runs, so a role's identity carries a generation:
+the first certificate's common name is the role id (`coordinator.r1`), a
+rotated one's `coordinator.r1#2`, `#3`, ... The router's ACL names only
+each role's current generation (and not a revoked role at all), so an old
+key still passes TLS but may do nothing: the router drops all it sends
+and forwards nothing to it. `rotate` writes a new key and certificate
+into the role's config and a new router.json5; `palro router` rereads
+its config file when it changes (bus/router.py), and every client
+reconnects by itself. pki/issued.json keeps each role's generation.
 """
 
 from __future__ import annotations
@@ -213,16 +226,27 @@ def _rules_of(spec: Role, robot: str, rid: str) -> list[dict]:
     return out
 
 
-def access_control(robots: list[str]) -> dict:
+def common_name(rid: str, generation: int = 1) -> str:
+    """The certificate common name of a role id's `generation`-th key."""
+    return rid if generation == 1 else f"{rid}#{generation}"
+
+
+def access_control(robots: list[str], issued: dict[str, dict] | None = None) -> dict:
     """zenoh's `access_control` section: default deny, one subject per
-    certificate common name, each allowed only its role's keys."""
+    certificate common name, each allowed only its role's keys. `issued`
+    (role id -> {"generation", "revoked"}) names each role's current
+    certificate; a revoked role has no subject, so nothing is allowed."""
+    issued = issued or {}
     rules, subjects, policies = [], [], []
     for name, spec in ROLES.items():
         for robot in (robots if spec.robot_bound else [None]):
             rid = role_id(name, robot)
+            state = issued.get(rid, {})
+            if state.get("revoked"):
+                continue
             own = _rules_of(spec, robot or "*", rid)
             rules += own
-            subjects.append({"id": rid, "cert_common_names": [rid]})
+            subjects.append({"id": rid, "cert_common_names": [common_name(rid, state.get("generation", 1))]})
             policies.append({"id": rid, "rules": [r["id"] for r in own], "subjects": [rid]})
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}
@@ -243,7 +267,7 @@ def rights_of(role: str, robot: str = "*") -> dict[str, list[str]]:
 # ---------------------------------------------------------------------------
 
 
-def _openssl(*args: str, cwd: Path) -> None:
+def _openssl(*args: str, cwd: Path) -> str:
     exe = shutil.which("openssl")
     if exe is None:
         raise PalroError("openssl not found: install it (Debian: apt-get install openssl) to make certificates")
@@ -251,6 +275,7 @@ def _openssl(*args: str, cwd: Path) -> None:
     if r.returncode != 0:
         last = (r.stderr.strip().splitlines() or ["(no message)"])[-1]
         raise PalroError(f"openssl {args[0]} failed: {last}")
+    return r.stdout
 
 
 def _san(hosts: list[str]) -> str:
@@ -272,13 +297,15 @@ def _make_ca(pki: Path, days: int) -> None:
     os.chmod(pki / "ca.key", 0o600)
 
 
-def _make_cert(pki: Path, cn: str, hosts: list[str], days: int) -> None:
-    """A P-256 key and a certificate signed by the CA. Every certificate may
-    serve and connect (a site's router connects to another's), and names its
+def _make_cert(pki: Path, rid: str, hosts: list[str], days: int, generation: int = 1) -> None:
+    """A P-256 key and a certificate signed by the CA, as pki/<rid>.key and
+    .pem, named common_name(rid, generation). Every certificate may serve
+    and connect (a site's router connects to another's), and names its
     hosts so that a client verifies the router it connects to."""
+    cn, name = rid, common_name(rid, generation)
     _openssl("genpkey", "-algorithm", "EC", "-pkeyopt", "ec_paramgen_curve:P-256", "-out", f"{cn}.key", cwd=pki)
     os.chmod(pki / f"{cn}.key", 0o600)
-    _openssl("req", "-new", "-key", f"{cn}.key", "-subj", f"/O=palro/CN={cn}", "-out", f"{cn}.csr", cwd=pki)
+    _openssl("req", "-new", "-key", f"{cn}.key", "-subj", f"/O=palro/CN={name}", "-out", f"{cn}.csr", cwd=pki)
     ext = pki / f"{cn}.ext"
     ext.write_text("basicConstraints=critical,CA:FALSE\nkeyUsage=critical,digitalSignature\n"
                    "extendedKeyUsage=serverAuth,clientAuth\n" + f"subjectAltName={_san([cn, *hosts])}\n")
@@ -420,31 +447,165 @@ def init(directory: Path, robots: list[str] | None = None, hosts: list[str] | No
 
     ids = ["router"] + [role_id(n, r) for n, s in ROLES.items() if n != "router"
                         for r in (robots if s.robot_bound else [None])]
+    # Renewing keeps each role's generation (and a revocation): a key
+    # rotated away does not come back by rerunning init.
+    before = _issued(pki)
+    issued = {rid: before.get(rid, {"generation": 1, "revoked": False}) for rid in ids}
     for rid in ids:
-        _make_cert(pki, rid, cert_hosts if rid == "router" else [], days)
+        _make_cert(pki, rid, cert_hosts if rid == "router" else [], days, issued[rid]["generation"])
 
-    acl = access_control(robots)
+    _write_router(directory, {"listen": {"endpoints": [listen]}}, robots, issued)
+    for rid in ids[1:]:
+        _write_role(directory, rid, endpoint)
+    _save_issued(pki, robots, issued)
+    os.chmod(pki / "ca.pem", 0o644)
+    return Profile(directory, endpoint, listen, robots, ids, reused)
+
+
+def _write_router(directory: Path, old: dict, robots: list[str], issued: dict[str, dict]) -> None:
+    """router.json5 with the router's certificate and the ACL of `issued`;
+    `old` is the router config it replaces (its listen endpoints are kept)."""
     _write_config(directory / "router.json5", [
         "palro secure profile: the router. Mutual TLS: clients without a certificate",
         "of this CA cannot join; default-deny access control by certificate common name.",
-        f"Robots: {', '.join(robots)}. Made by `palro secure init`; rerun it to renew or add a robot.",
+        f"Robots: {', '.join(robots)}. Made by `palro secure init`; rerun it to renew or add a robot,",
+        "`palro secure rotate|revoke ROLE` to replace or refuse a role's key (`palro router` rereads it).",
     ], {
         "mode": "router",
-        "listen": {"endpoints": [listen]},
+        "listen": old["listen"],
         "scouting": {"multicast": {"enabled": False}},
-        "transport": {"link": {"tls": _tls(pki, "router", listen=True), "tx": {"queue": _TX_QUEUE}}},
-        "access_control": acl,
+        "transport": {"link": {"tls": _tls(directory / "pki", "router", listen=True), "tx": {"queue": _TX_QUEUE}}},
+        "access_control": access_control(robots, issued),
     })
-    for rid in ids[1:]:
-        role = rid.split(".")[0]
-        _write_config(directory / f"{rid}.json5", [
-            f"palro secure profile: role {rid} ({ROLES[role].about}).",
-            f"Use it with --zenoh-config (or PALRO_ZENOH_CONFIG); it connects to {endpoint}.",
-        ], {
-            "mode": "client",
-            "connect": {"endpoints": [endpoint]},
-            "scouting": {"multicast": {"enabled": False}},
-            "transport": {"link": {"tls": _tls(pki, rid, listen=False), "tx": {"queue": _TX_QUEUE}}},
-        })
-    os.chmod(pki / "ca.pem", 0o644)
-    return Profile(directory, endpoint, listen, robots, ids, reused)
+
+
+def _write_role(directory: Path, rid: str, endpoint: str) -> None:
+    role = rid.split(".")[0]
+    _write_config(directory / f"{rid}.json5", [
+        f"palro secure profile: role {rid} ({ROLES[role].about}).",
+        f"Use it with --zenoh-config (or PALRO_ZENOH_CONFIG); it connects to {endpoint}.",
+    ], {
+        "mode": "client",
+        "connect": {"endpoints": [endpoint]},
+        "scouting": {"multicast": {"enabled": False}},
+        "transport": {"link": {"tls": _tls(directory / "pki", rid, listen=False), "tx": {"queue": _TX_QUEUE}}},
+    })
+
+
+# ---------------------------------------------------------------------------
+# Rotation and revocation
+# ---------------------------------------------------------------------------
+
+
+ISSUED = "issued.json"
+
+
+def _issued(pki: Path) -> dict[str, dict]:
+    """pki/issued.json's roles; {} for a profile made before rotation
+    existed (every certificate is then generation 1)."""
+    try:
+        return json.loads((pki / ISSUED).read_text())["roles"]
+    except FileNotFoundError:
+        return {}
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise BadRequest(f"{pki / ISSUED} is damaged ({e}): rerun `palro secure init`") from None
+
+
+def _save_issued(pki: Path, robots: list[str], issued: dict[str, dict]) -> None:
+    atomic_write_text(pki / ISSUED, json.dumps({"robots": robots, "roles": issued}, indent=2, sort_keys=True) + "\n")
+
+
+@dataclass
+class Issued:
+    """What `rotate` or `revoke` changed."""
+
+    role_id: str
+    common_name: str   # the certificate the router now admits ("" if revoked)
+    generation: int
+    config: Path       # the role's config (rotate wrote a new key into it)
+    router_config: Path
+
+
+def _profile_state(directory: Path) -> tuple[dict, list[str], dict[str, dict]]:
+    """(router.json5 as a dict, the robots, issued) of an existing profile."""
+    directory = Path(directory)
+    router = load_own_config(config_path(directory, "router"))
+    if router is None or "listen" not in router or "access_control" not in router:
+        raise BadRequest(f"{directory / 'router.json5'} was not made by `palro secure init`: rerun it")
+    pki = directory / "pki"
+    if not ((pki / "ca.pem").is_file() and (pki / "ca.key").is_file()):
+        raise NotFound(f"no CA in {pki}: rotating needs the profile's CA key (run it where `palro secure init` ran)")
+    issued = _issued(pki)
+    try:
+        robots = json.loads((pki / ISSUED).read_text())["robots"]
+    except (OSError, ValueError, KeyError):
+        # A profile from before rotation: its robots are in the ACL's subjects.
+        robots = sorted({s["id"].split(".", 1)[1] for s in router["access_control"]["subjects"] if "." in s["id"]})
+    return router, robots, issued
+
+
+def _resolve(role: str, robot: str | None, robots: list[str]) -> str:
+    """ROLE (`coordinator`, or the id `coordinator.r1`) and --robot as a role
+    id of this profile; a robot-bound role defaults to the only robot."""
+    if "." in role and robot is None:
+        role, robot = role.split(".", 1)
+    spec = ROLES.get(role)
+    if spec is not None and spec.robot_bound and robot is None and len(robots) == 1:
+        robot = robots[0]
+    rid = role_id(role, robot)
+    if spec.robot_bound and robot not in robots:
+        raise NotFound(f"robot {robot} is not in this profile ({', '.join(robots)}): "
+                       f"add it with `palro secure init DIR --robot {robot}` and its other robots")
+    return rid
+
+
+def rotate(directory: Path, role: str, robot: str | None = None, days: int = DEFAULT_DAYS) -> Issued:
+    """A new key and certificate for one role (the next generation), written
+    into its config; router.json5 then admits only the new one. A revoked
+    role is admitted again, with the new key."""
+    directory = Path(directory)
+    router, robots, issued = _profile_state(directory)
+    rid = _resolve(role, robot, robots)
+    config = directory / f"{rid}.json5"
+    if rid != "router":
+        own = load_own_config(config_path(directory, *rid.split(".", 1)))
+        try:
+            endpoint = own["connect"]["endpoints"][0]
+        except (TypeError, KeyError, IndexError):
+            raise BadRequest(f"{config} was not made by `palro secure init`: rerun it") from None
+    if days < 1:
+        raise BadRequest("certificates must be valid for at least 1 day")
+    generation = issued.get(rid, {}).get("generation", 1) + 1
+    pki = directory / "pki"
+    hosts = []
+    if rid == "router":  # the router keeps the names clients verify it by
+        hosts = _cert_hosts(pki / "router.pem")
+    _make_cert(pki, rid, hosts, days, generation)
+    issued[rid] = {"generation": generation, "revoked": False}
+    if rid != "router":
+        _write_role(directory, rid, endpoint)
+    _write_router(directory, router, robots, issued)
+    _save_issued(pki, robots, issued)
+    return Issued(rid, common_name(rid, generation), generation, config, directory / "router.json5")
+
+
+def revoke(directory: Path, role: str, robot: str | None = None) -> Issued:
+    """Refuse a role's certificate (every key it had) until it is rotated:
+    router.json5's ACL no longer names it."""
+    directory = Path(directory)
+    router, robots, issued = _profile_state(directory)
+    rid = _resolve(role, robot, robots)
+    if rid == "router":
+        raise BadRequest("the router's own certificate cannot be revoked: rotate it")
+    state = issued.get(rid, {"generation": 1})
+    issued[rid] = {"generation": state["generation"], "revoked": True}
+    _write_router(directory, router, robots, issued)
+    _save_issued(directory / "pki", robots, issued)
+    return Issued(rid, "", state["generation"], directory / f"{rid}.json5", directory / "router.json5")
+
+
+def _cert_hosts(pem: Path) -> list[str]:
+    """The DNS names and addresses a certificate names (its SAN)."""
+    out = _openssl("x509", "-in", pem.name, "-noout", "-ext", "subjectAltName", cwd=pem.parent)
+    return [item.split(":", 1)[1].strip() for item in re.split(r",\s*", out.split("\n", 1)[-1].strip())
+            if item.startswith(("DNS:", "IP Address:"))]

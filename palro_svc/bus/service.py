@@ -5,7 +5,7 @@ whether `palro up` starts it) and a `setup(ctx)` that declares, through the
 context, what it serves, subscribes to and publishes, and starts its own
 threads. `run_service` then:
 
-1. opens the session;
+1. opens the session, waiting for the router if it is not up yet (saying so);
 2. runs `setup`, each declaration checked against the service's role in the
    secure profile (bus/secure.ROLES), so the access control list and the
    code cannot drift apart: a key the role does not allow fails at start;
@@ -105,13 +105,18 @@ Body = Callable[[threading.Event], None]
 
 
 def run_service(name: str, bus_config: sessionmod.BusConfig, setup: Callable[[ServiceContext], Body | None],
-                stop: threading.Event) -> None:
-    """Run service `name` (an entry of SERVICES) until `stop` is set."""
+                stop: threading.Event, wait_for_router: bool = True) -> None:
+    """Run service `name` (an entry of SERVICES) until `stop` is set.
+
+    `wait_for_router=False`: fail at once (BusError) when no router answers,
+    for a run that has work to do without the bus (the listener on files)."""
     spec = SERVICES[name]
     svc_log = logging.getLogger(f"palro.{name}")
     refusals = codec.Refusals(svc_log)
     up = False
-    with sessionmod.open_session(bus_config) as session, contextlib.ExitStack() as exits:
+    with sessionmod.open_session(bus_config, wait=stop if wait_for_router else None, log=svc_log) as session, contextlib.ExitStack() as exits:
+        if session is None:  # stopped while it waited for the router
+            return
         try:
             ctx = ServiceContext(spec, session, bus_config.robot, stop, exits, refusals)
             body = setup(ctx)

@@ -9,6 +9,7 @@ Two zenoh-python facts shape this module:
 from __future__ import annotations
 
 import json
+import logging
 import os
 import re
 from contextlib import contextmanager
@@ -19,10 +20,15 @@ from typing import Iterator
 import zenoh
 
 from palro_svc.bus.keys import DEFAULT_ROBOT
+from palro_svc.bus.registry import running_hint
 from palro_svc.errors import BadRequest, BusError
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 TX_QUEUE_BATCHES = 16
+# A service started before its router tries again this often, and says it
+# is still waiting this often.
+ROUTER_RETRY_S = 1.0
+SAY_WAITING_S = 30.0
 MODES = ("peer", "client", "router")
 
 
@@ -133,16 +139,12 @@ def check_endpoint(endpoint: str) -> str:
     return endpoint
 
 
-@contextmanager
-def open_session(cfg: BusConfig) -> Iterator[zenoh.Session]:
-    """Open a session for the whole life of a `with` block.
-
-    A client fails fast when no router answers; that becomes a BusError with
-    the endpoints tried, not a traceback.
-    """
-    conf = cfg.zenoh_config()
+def _join(cfg: BusConfig, conf: zenoh.Config) -> tuple[zenoh.Session | None, BusError | None, bool]:
+    """(session, None, _) once joined, else (None, why, whether waiting for
+    a router could help: not for a router that cannot listen, nor for a
+    certificate the router refuses)."""
     try:
-        session = zenoh.open(conf)
+        return zenoh.open(conf), None, False
     except Exception as exc:
         if cfg.effective_mode() != "router":
             # zenoh's message is the same for a dead router and a refused
@@ -151,10 +153,59 @@ def open_session(cfg: BusConfig) -> Iterator[zenoh.Session]:
 
             why = explain_join_failure(_connect_endpoints(conf), cfg.config_file)
             if why:
-                raise BusError(f"cannot join the bus: {why}") from exc
+                err = BusError(f"cannot join the bus: {why}")
+                err.__cause__ = exc
+                return None, err, False
         hint = (" — is another router on that port?" if cfg.effective_mode() == "router"
-                else " — is `palro router` running there?")
-        raise BusError(f"cannot join the bus ({cfg.describe()}): {_one_line(exc)}{hint}") from exc
+                else f" — {running_hint('router')}")
+        err = BusError(f"cannot join the bus ({cfg.describe()}): {_one_line(exc)}{hint}")
+        err.__cause__ = exc
+        return None, err, cfg.effective_mode() == "client"
+
+
+def _wait_for_router(cfg: BusConfig, conf: zenoh.Config, stop, log) -> zenoh.Session | None:
+    """Join, retrying while no router answers, until `stop` is set (None)."""
+    waited, said = 0.0, -1e9
+    while True:
+        session, err, retry = _join(cfg, conf)
+        if session is not None:
+            if waited:
+                log.info("joined the bus after waiting %.0f s for the router", waited)
+            return session
+        if not retry:
+            raise err
+        if waited - said >= SAY_WAITING_S:
+            where = ", ".join(_connect_endpoints(conf)) or cfg.describe()
+            log.warning("waiting for the router at %s%s (%s); trying every %g s", where,
+                        f": still nothing after {waited:.0f} s" if waited else "", running_hint("router"),
+                        ROUTER_RETRY_S)
+            said = waited
+        if stop.wait(ROUTER_RETRY_S):
+            return None
+        waited += ROUTER_RETRY_S
+
+
+@contextmanager
+def open_session(cfg: BusConfig, wait=None, log=None) -> Iterator[zenoh.Session | None]:
+    """Open a session for the whole life of a `with` block.
+
+    A client fails fast when no router answers; that becomes a BusError with
+    the endpoints tried, not a traceback. A service passes `wait` (its stop
+    event) instead: it then waits for its router, saying so on `log`, since
+    services are often started before the router (a compose file, a script);
+    it yields None if stopped before it could join. A refused certificate or
+    a bad config fails at once all the same.
+    """
+    conf = cfg.zenoh_config()
+    if wait is None:
+        session, err, _ = _join(cfg, conf)
+        if err is not None:
+            raise err
+    else:
+        session = _wait_for_router(cfg, conf, wait, log or logging.getLogger("palro.bus"))
+        if session is None:
+            yield None
+            return
     # Sessions from a config file may be under access control: a query that
     # gets no answer may have been refused (see `query.call`).
     if cfg.config_file is not None:

@@ -9,7 +9,7 @@ import time
 from palro.v1 import common_pb2, coordinator_pb2, generator_pb2
 from palro_svc import bus
 from palro_svc.bus.keys import RobotKeys
-from palro_svc.errors import BadRequest, BusError, RemoteError
+from palro_svc.errors import BadRequest, BusError
 
 SOURCES = ("keys", "voice", "instructor", "cli")
 
@@ -41,13 +41,8 @@ class CoordinatorClient:
         self._reward_pub = None
 
     def _call(self, verb: str, req, reply_type, timeout: float | None = None):
-        key = self.keys.coordinator(verb)
-        try:
-            return bus.call(self.session, key, req, reply_type, timeout or self.timeout)
-        except RemoteError:
-            raise
-        except BusError:
-            raise BusError(f"no coordinator answers on {key}: is `palro coordinator` running?") from None
+        return bus.call(self.session, self.keys.coordinator(verb), req, reply_type, timeout or self.timeout,
+                        service="coordinator")
 
     def learn(self, req: coordinator_pb2.LearnRequest) -> coordinator_pb2.TaskInfo:
         return self._call("learn", req, coordinator_pb2.TaskInfo, 60.0)

@@ -58,7 +58,7 @@ def play_greedy(session, robot: str, task: str, teacher_ratio: float = 0.0, out:
         deadline = time.monotonic() + (timeout or reply.duration_s * 3 + 30)
         while True:
             st = statuses.wait(0.5) or bus.call(session, keys.generator("state"), generator_pb2.StopRequest(),
-                                                generator_pb2.GeneratorStatus)
+                                                generator_pb2.GeneratorStatus, service="generator")
             if st.last_finished_id >= reply.play_id and st.play_id != reply.play_id:
                 break
             if st.last_stopped_id >= reply.play_id and st.play_id != reply.play_id:

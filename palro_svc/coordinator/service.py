@@ -226,17 +226,12 @@ class CoordinatorService:
         play = generator_pb2.PlayRequest(model_id=rec.model_id, primitives=names,
                                          teacher_ratio=req.teacher_ratio or rec.params.teacher_ratio,
                                          tag=f"compose {task}")
-        return self._call(self.keys.generator("play"), play, generator_pb2.PlayReply, 60.0)
+        return bus.call(self.session, self.keys.generator("play"), play, generator_pb2.PlayReply, 60.0,
+                        service="generator")
 
     # -- helpers -------------------------------------------------------------
     def _running(self) -> bool:
         return self._run_thread is not None and self._run_thread.is_alive()
-
-    def _call(self, key, req, reply_type, timeout=15.0):
-        try:
-            return bus.call(self.session, key, req, reply_type, timeout)
-        except BusError:
-            raise BusError(f"no answer on {key}: is its service running?") from None
 
     def _model_info(self, model_id: str) -> trainer_pb2.ModelInfo:
         from palro_svc.trainer.models import model_info
@@ -245,7 +240,7 @@ class CoordinatorService:
 
     def _check_generator(self) -> None:
         if not bus.alive_keys(self.session, self.keys.alive("generator"), timeout=1.0):
-            raise BusError(f"no generator on the bus for robot {self.keys.robot!r}: start `palro generator`")
+            raise BusError(f"no generator on the bus for robot {self.keys.robot!r}: {bus.running_hint('generator')}")
 
     def _load_or_create(self, task: str, info: trainer_pb2.ModelInfo, req) -> TaskRecord:
         names = [p.name for p in info.primitives]

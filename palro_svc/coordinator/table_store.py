@@ -11,22 +11,30 @@ service saves after each Q update and only then acknowledges the reward.
 A table belongs to its model: the PB vectors that are its states and actions
 change when the model is retrained, so a task is moved to another model only
 on request (`new_model`), and the old model's table stays on disk.
+
+A file that cannot be read (truncated, random bytes) is damaged: loading it
+is `not_found` with the reason, never an internal error, and it hides no
+other task. A write that fails (a full disk) is `busy` and leaves the
+previous record as it was.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import re
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from palro_svc.coordinator.qlearning import ON_BAD, STATE_DESIGNS, QConfig, QTable
-from palro_svc.errors import BadRequest, NotFound
-from palro_svc.store_io import atomic_write_text
+from palro_svc.errors import BadRequest, Busy, NotFound, PalroError
+from palro_svc.store_io import atomic_write_text, fsync_dir
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_\-]{0,63}$")
 FORMAT = 1
 ON_TIMEOUT = ("skip", "bad")
+
+log = logging.getLogger("palro.coordinator")
 
 
 def check_task_name(name: str) -> str:
@@ -119,7 +127,14 @@ class TableStore:
         p = self._dir(task) / "current.json"
         if not p.exists():
             return None
-        return json.loads(p.read_text())["model_id"]
+        try:
+            model_id = json.loads(p.read_text())["model_id"]
+            if not isinstance(model_id, str) or not _NAME.match(model_id):
+                raise ValueError(f"model id {model_id!r}")
+        except Exception as exc:
+            raise NotFound(f"task {task!r} is damaged: its current.json cannot be read ({_why(exc)}): "
+                           f"remove {p.parent} to start the task afresh") from None
+        return model_id
 
     def exists(self, task: str, model_id: str | None = None) -> bool:
         model_id = model_id or self.current_model(task)
@@ -131,14 +146,33 @@ class TableStore:
             known = ", ".join(self.tasks()) or "none"
             on = f" on model {model_id}" if model_id else ""
             raise NotFound(f"no task {task!r}{on}; known tasks: {known}")
-        return TaskRecord.from_json(self.path(task, mid).read_text())
+        path = self.path(task, mid)
+        try:
+            return TaskRecord.from_json(path.read_text())
+        except PalroError as exc:
+            why = str(exc)
+        except Exception as exc:  # truncated, random bytes, a field of the wrong type
+            why = _why(exc)
+        raise NotFound(f"task {task!r} on model {mid} is damaged: {path.name} cannot be read ({why}): "
+                       f"remove it or learn the task again with --reset")
 
     def save(self, rec: TaskRecord, make_current: bool = True) -> None:
         """The record first, then the pointer: a crash between the two
         leaves the task on its old model, whose record is untouched."""
-        atomic_write_text(self.path(rec.task, rec.model_id), rec.to_json())
-        if make_current and self.current_model(rec.task) != rec.model_id:
-            atomic_write_text(self._dir(rec.task) / "current.json", json.dumps({"model_id": rec.model_id}))
+        try:
+            atomic_write_text(self.path(rec.task, rec.model_id), rec.to_json())
+            if make_current and self._pointer(rec.task) != rec.model_id:
+                atomic_write_text(self._dir(rec.task) / "current.json", json.dumps({"model_id": rec.model_id}))
+        except OSError as exc:
+            raise _write_failed(f"task {rec.task!r}", self.root, exc) from None
+
+    def _pointer(self, task: str) -> str | None:
+        """The current model, or None when there is none or it is damaged
+        (a save then writes a good pointer over it)."""
+        try:
+            return self.current_model(task)
+        except NotFound:
+            return None
 
     def delete(self, task: str, model_id: str) -> None:
         self.path(task, model_id).unlink(missing_ok=True)
@@ -150,9 +184,36 @@ class TableStore:
 
     # -- the run to resume -------------------------------------------------
     def save_active(self, active: dict | None) -> None:
-        self.root.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(self.root / "active.json", json.dumps(active))
+        p = self.root / "active.json"
+        try:
+            if active is None:  # removed, not rewritten: ending a run needs no free space
+                if p.exists():
+                    p.unlink()
+                    fsync_dir(self.root)
+                return
+            self.root.mkdir(parents=True, exist_ok=True)
+            atomic_write_text(p, json.dumps(active))
+        except OSError as exc:
+            raise _write_failed("the run to resume", self.root, exc) from None
 
     def load_active(self) -> dict | None:
         p = self.root / "active.json"
-        return json.loads(p.read_text()) if p.exists() else None
+        if not p.exists():
+            return None
+        try:
+            active = json.loads(p.read_text())
+            if active is not None and not isinstance(active, dict):
+                raise ValueError(f"not an object: {type(active).__name__}")
+            return active
+        except Exception as exc:  # damaged: nothing to resume, and it must not stop the service
+            log.error("active.json is damaged (%s): no run to resume", _why(exc))
+            return None
+
+
+def _why(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
+
+
+def _write_failed(what: str, root: Path, exc: OSError) -> Busy:
+    return Busy(f"cannot save {what}: {exc.strerror or exc} in {root}: free some space and try again")

@@ -16,7 +16,7 @@ import numpy as np
 
 from palro.v1 import generator_pb2, robot_pb2
 from palro_svc import bus
-from palro_svc.errors import BusError, PalroError
+from palro_svc.errors import PalroError
 from palro_svc.robot.posture import all_upright, tilt_known
 from palro_svc.bus.keys import RobotKeys
 
@@ -103,10 +103,8 @@ def play(session, robot: str, request: generator_pb2.PlayRequest, on_status=None
         bus.subscribe(session, keys.status, robot_pb2.RobotStatus, on_robot),
     ]
     try:
-        try:
-            reply = bus.call(session, keys.generator("play"), request, generator_pb2.PlayReply, timeout=60.0)
-        except BusError:
-            raise BusError(f"the generator of robot {robot!r} does not answer: is `palro generator` running?") from None
+        reply = bus.call(session, keys.generator("play"), request, generator_pb2.PlayReply, timeout=60.0,
+                         service="generator")
         reply_box.append(reply)
         deadline = time.monotonic() + (timeout or reply.duration_s * 3 + 30)
         while True:
@@ -115,7 +113,7 @@ def play(session, robot: str, request: generator_pb2.PlayRequest, on_status=None
             st = statuses.wait(0.5)
             if st is None:
                 st = bus.call(session, keys.generator("state"), generator_pb2.StopRequest(),
-                              generator_pb2.GeneratorStatus)
+                              generator_pb2.GeneratorStatus, service="generator")
             if on_status is not None:
                 on_status(st)
             if st.last_finished_id >= reply.play_id and st.play_id != reply.play_id:
@@ -125,7 +123,8 @@ def play(session, robot: str, request: generator_pb2.PlayRequest, on_status=None
             if time.monotonic() > deadline:
                 raise PalroError(f"play {reply.play_id} did not finish in time")
     except KeyboardInterrupt:
-        bus.call(session, keys.generator("stop"), generator_pb2.StopRequest(), generator_pb2.GeneratorStatus)
+        bus.call(session, keys.generator("stop"), generator_pb2.StopRequest(), generator_pb2.GeneratorStatus,
+                 service="generator")
         raise
     finally:
         for s in subs:

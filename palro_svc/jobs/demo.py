@@ -24,7 +24,6 @@ import dataclasses
 import json
 import logging
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
@@ -32,10 +31,9 @@ import numpy as np
 
 from palro.v1 import generator_pb2, trainer_pb2
 from palro_svc import bus
-from palro_svc.bus.keys import DEFAULT_ROBOT
 from palro_svc.errors import PalroError, Unsupported
+from palro_svc.jobs.demo_run import DEMO_NOTES, DemoConfig, DemoRun, Report
 from palro_svc.jobs.stack import LocalStack
-from palro_svc.recorder import choreo
 from palro_svc.robot.client import RobotClient
 from palro_svc.robot.posture import all_upright, upright_word
 from palro_svc.store_io import atomic_write_bytes, atomic_write_text
@@ -43,46 +41,6 @@ from palro_svc.store_io import atomic_write_bytes, atomic_write_text
 log = logging.getLogger("palro.demo")
 
 DANCE = ["3", "1", "2", "3", "4"]  # Figure 5 (b): Pattern 3-1-2-3-4
-
-
-@dataclass
-class DemoConfig:
-    out: Path = Path("demo-report")
-    # Join this running stack instead of starting one (its endpoints).
-    connect: list[str] | None = None
-    # Or join the stack a zenoh config names (e.g. the secure profile's operator.json5).
-    zenoh_config: Path | None = None
-    robot: str = DEFAULT_ROBOT
-    iterations: int = 0          # 0: the trainer's default for the preset
-    optimizer: str = "adam"
-    seed: int = 0
-    # The shipped Experiment I choreographies (package data: NotFound, naming
-    # what is missing, from a broken install).
-    choreographies: list[str] = field(default_factory=lambda: [p.stem for p in choreo.shipped("exp1_*.toml")])
-    gif: bool = True
-    # Reduced budget for CI: record only the first `seconds_per_take` s of each
-    # choreography and skip nothing else.
-    seconds_per_take: float = 0.0
-    data_dir: Path | None = None
-    # Also run Experiment II by voice (jobs/voice_stage.py); its training iterations (0: the preset's).
-    voice: bool = False
-    voice_iterations: int = 0
-    # Also serve the live 3D view (`palro view`) on these ports, for a browser.
-    view: bool = False
-    view_port: int = 9090
-    view_grpc_port: int = 9876
-
-
-class Report:
-    """Progress lines for the person watching, and the numbers for the summary."""
-
-    def __init__(self, say: Callable[[str], None]):
-        self.say = say
-        self.rows: dict[str, dict] = {}
-        self.facts: dict[str, object] = {}
-
-
-DEMO_NOTES = "recorded by palro demo"
 
 
 def _record(session, robot: RobotClient, names: list[str], seconds: float, report: Report) -> list[str]:
@@ -149,26 +107,16 @@ def _posture(timeline) -> str:
     return upright_word(up) + (f", max torso tilt {timeline.max_tilt:.3f} rad" if up is not None else "")
 
 
-def _compose(session, stack, config: DemoConfig, model, out: Path, report: Report, join: bool) -> list[str]:
+def _compose(run: DemoRun, join: bool) -> list[str]:
     """Step (iii): the coordinator learns the dance on the robot from the
-    simulated instructor's good/bad (palro_svc/coordinator/demo_stage.py);
-    returns the learned order (1-based primitive numbers)."""
-    from palro_svc.coordinator.demo_stage import TASK, run_stage
+    simulated instructor's good/bad (jobs/compose_stage.py); returns the
+    learned order (1-based primitive numbers)."""
+    from palro_svc.jobs.compose_stage import run_stage
 
-    if join and not any(k.endswith(f"/{config.robot}/alive/coordinator") for k in bus.alive_keys(session)):
-        report.say("no coordinator on the bus: the dance is not learned, the paper's order is danced")
+    if join and not any(k.endswith(f"/{run.config.robot}/alive/coordinator") for k in bus.alive_keys(run.session)):
+        run.report.say("no coordinator on the bus: the dance is not learned, the paper's order is danced")
         return DANCE
-
-    def start_instructor(model_id: str) -> None:
-        stack.start("instructor", "--robot", config.robot, "--target", ",".join(DANCE), "--model", model_id,
-                    "--task", TASK)
-        stack.wait_alive(session, ["instructor"])
-
-    prims = list(model.info.primitives)
-    facts = run_stage(session, config.robot, [p.take for p in prims], [p.name for p in prims], out,
-                      start_instructor, report.say, DEMO_NOTES)
-    report.facts["compose"] = facts
-    return facts["sequence"]
+    return run_stage(run)["sequence"]
 
 
 def _dance(session, config: DemoConfig, model, out: Path, report: Report, sequence: list[str] = DANCE):
@@ -319,7 +267,11 @@ def run(config: DemoConfig, say: Callable[[str], None] = print, on_train_progres
                         row[f"phase_min_r{r:g}"] = rep.fidelity.phase_min
             model_figures(session, model, out, r=0.3, results=results)
             say("wrote the Figure 4 PNGs")
-            dance = _compose(session, stack, config, model, out, report, join)
+            demo = DemoRun(session, stack, config, robot, report, out, model,
+                           record=lambda names, seconds: _record(session, robot, names, seconds, report),
+                           train=lambda takes, preset, its: _train(session, takes, config, report, on_train_progress,
+                                                                   preset, its))
+            dance = _compose(demo, join)
             renderer = _dance(session, config, model, out, report, dance)
             try:
                 _act(session, config, model, report)
@@ -328,11 +280,9 @@ def run(config: DemoConfig, say: Callable[[str], None] = print, on_train_progres
                 except Unsupported as exc:  # rendering is optional in the robot contract
                     say(f"no robot.png: {exc}")
                 if config.voice:
-                    from palro_svc.jobs.voice_stage import run_stage as voice_stage
+                    from palro_svc.jobs import voice_stage
 
-                    voice_stage(session, stack, config, robot, report, out, _record,
-                                lambda s_, takes, preset, its: _train(s_, takes, config, report, on_train_progress,
-                                                                      preset, its))
+                    voice_stage.run_stage(demo)
                 if renderer is not None:
                     if renderer.wait(120) != 0:
                         raise PalroError(f"rendering the GIF failed (see {out}/logs/replay.log)")

@@ -5,6 +5,10 @@ loopback port, then each service as a fresh `palro ...` process (never a
 fork of a process that holds a zenoh session). Every process is in its own
 process group and is stopped by SIGINT, then SIGKILL, whatever happens in
 between — an exception, Ctrl-C or SIGTERM.
+
+The pieces (`free_port`, `stack_env`, `spawn`, `wait_listening`,
+`stop_processes`) are also how the benches (bench/common.py) and the tests'
+private stacks (tests/conftest.py) start and stop the same processes.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Sequence
 
 from palro_svc import bus
 from palro_svc.errors import BusError
@@ -37,6 +42,71 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def stack_env(endpoint: str | None = None) -> dict:
+    """The environment of a stack's processes: unbuffered output, and each
+    dies with this process however it ends (PALRO_PARENT_PID,
+    palro_svc.lifecycle.watch_parent), so a SIGKILLed launcher leaves no
+    orphan behind. With `endpoint`, they are clients of that router and
+    nothing else: no listening, no other zenoh config."""
+    env = dict(os.environ, PYTHONUNBUFFERED="1", **{PARENT_ENV: str(os.getpid())})
+    if endpoint is not None:
+        env.update(PALRO_CONNECT=endpoint, PALRO_MODE="client")
+        for k in ("PALRO_LISTEN", "PALRO_ZENOH_CONFIG"):
+            env.pop(k, None)
+    return env
+
+
+def spawn(args: list[str], env: dict, log_path: Path | None, cwd: Path | None = None) -> subprocess.Popen:
+    """`palro ARGS` as a fresh process in its own process group (so that its
+    children are stopped with it), its output appended to `log_path` (None:
+    discarded)."""
+    logf = open(log_path, "ab") if log_path is not None else subprocess.DEVNULL
+    try:
+        return subprocess.Popen(PALRO + list(args), env=env, cwd=cwd, stdout=logf, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, start_new_session=True)
+    finally:
+        if log_path is not None:
+            logf.close()  # the child holds its own copy
+
+
+def wait_listening(port: int, timeout: float, procs: Sequence[subprocess.Popen] = ()) -> bool:
+    """Whether something listens on the loopback `port` within `timeout` s;
+    False at once if one of `procs` (the router) exits."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return True
+        if any(p.poll() is not None for p in procs):
+            return False
+        time.sleep(0.05)
+    return False
+
+
+def signal_group(proc: subprocess.Popen, sig: int) -> None:
+    if proc.poll() is None:
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            pass
+
+
+def stop_processes(procs: list[tuple[str, subprocess.Popen]], timeout: float = 8.0) -> None:
+    """SIGINT to each (name, process), last started first, so that services
+    say goodbye on the bus before the router goes; SIGKILL to whoever has
+    not exited `timeout` s later."""
+    for _, proc in reversed(procs):
+        signal_group(proc, signal.SIGINT)
+    deadline = time.monotonic() + timeout
+    for name, proc in procs:
+        try:
+            proc.wait(max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            log.warning("%s did not stop in time: killing it", name)
+            signal_group(proc, signal.SIGKILL)
+            proc.wait(5)
+
+
 class LocalStack:
     """Processes of one stack. Use as a context manager."""
 
@@ -48,10 +118,7 @@ class LocalStack:
         self.log_dir = Path(log_dir)
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.procs: list[tuple[str, subprocess.Popen]] = []
-        # PALRO_PARENT_PID: each service dies with this process, however it
-        # ends (palro_svc.lifecycle.watch_parent), so a SIGKILLed launcher
-        # leaves no orphan behind.
-        self.env = dict(os.environ, PYTHONUNBUFFERED="1", **{PARENT_ENV: str(os.getpid())})
+        self.env = stack_env()
         self.secure_dir = Path(secure_dir) if secure_dir is not None else None
         if start_router:
             router_args = ["--listen"]
@@ -69,12 +136,12 @@ class LocalStack:
                 self.endpoint = f"tcp/127.0.0.1:{port}"
                 self.bus_config = bus.BusConfig(mode="client", connect=[self.endpoint])
                 router_args.append(self.endpoint)
-            self.env.update(PALRO_CONNECT=self.endpoint, PALRO_MODE="client")
-            for k in ("PALRO_LISTEN", "PALRO_ZENOH_CONFIG"):
-                self.env.pop(k, None)
+            self.env = stack_env(self.endpoint)
             self.start("router", *router_args)
             try:
-                self._wait_port(port)
+                if not wait_listening(port, 15.0, [p for _, p in self.procs]):
+                    raise BusError(f"the local router did not come up on port {port} "
+                                   f"(see {self.log_dir}/router.log)")
             except BaseException:
                 self.stop()
                 raise
@@ -83,26 +150,12 @@ class LocalStack:
             self.bus_config = bus_config
             self.endpoint = ",".join(bus_config.connect)
 
-    def _wait_port(self, port: int, timeout: float = 15.0) -> None:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            with socket.socket() as s:
-                if s.connect_ex(("127.0.0.1", port)) == 0:
-                    return
-            if any(p.poll() is not None for _, p in self.procs):
-                break
-            time.sleep(0.05)
-        raise BusError(f"the local router did not come up on port {port} (see {self.log_dir}/router.log)")
-
     def start(self, *args: str, name: str | None = None, extra_env: dict | None = None) -> subprocess.Popen:
         name = name or args[0]
-        logf = open(self.log_dir / f"{name}.log", "ab")
         env = dict(self.env, **(extra_env or {}))
         if self.secure_dir is not None and args[0] != "router":
             env["PALRO_ZENOH_CONFIG"] = str(self._role_config(args))
-        proc = subprocess.Popen(PALRO + list(args), env=env, stdout=logf, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL, start_new_session=True)
-        logf.close()
+        proc = spawn(list(args), env, self.log_dir / f"{name}.log")
         self.procs.append((name, proc))
         # A record of what was started, so anyone can check it all stopped.
         with open(self.log_dir / "pids.txt", "a") as f:
@@ -137,24 +190,7 @@ class LocalStack:
         raise BusError(f"services not up after {timeout:g}s: {', '.join(missing)}")
 
     def stop(self, timeout: float = 8.0) -> None:
-        # Services first, the router last, so they can say goodbye on the bus.
-        for name, proc in reversed(self.procs):
-            if proc.poll() is None:
-                try:
-                    os.killpg(proc.pid, signal.SIGINT)
-                except ProcessLookupError:
-                    pass
-        deadline = time.monotonic() + timeout
-        for name, proc in self.procs:
-            try:
-                proc.wait(max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                log.warning("%s did not stop in time: killing it", name)
-                try:
-                    os.killpg(proc.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
-                proc.wait(5)
+        stop_processes(self.procs, timeout)
         self.procs.clear()
 
     def __enter__(self) -> "LocalStack":

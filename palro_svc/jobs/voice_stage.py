@@ -5,46 +5,48 @@ a handclap; 8 joints) are recorded on the robot and trained with the Table 3
 preset; the listener runs as its own process on a spool folder; the simulated
 instructor speaks each instruction and its good/bad into that folder
 (espeak-ng), so the whole loop runs by voice with nobody there; Q-learning
-(palro_svc/voice/instruct.py, Table 2) maps instruction → primitive while
+(palro_svc/coordinator/instructions.py, Table 2) maps instruction → primitive while
 every tried behaviour is played on the robot. Afterwards each instruction is
 asked once more and answered with the learned mapping.
 
 It is an option and not part of the default demo because it adds about two
-minutes: the default demo must stay within five.
+minutes: the default demo must stay within five. A stage like
+jobs/compose_stage.py (`run_stage(run)`, jobs/demo_run.py).
 """
 
 from __future__ import annotations
 
 import threading
 import time
-from pathlib import Path
 
 from palro_svc import bus
+from palro_svc.jobs.demo_run import DemoRun
 from palro_svc.recorder import choreo
 from palro_svc.store_io import atomic_write_text
 
 INSTRUCTION_TRIALS = 40  # a bound; learning stops once every instruction is answered right
 
 
-def run_stage(session, stack, config, robot, report, out: Path, record, train) -> dict:
-    """`record(session, robot, names, seconds, report)` and `train(session, takes, preset, iterations)` are
-    the demo's own steps; returns the facts of the stage (also written to voice.md)."""
+def run_stage(run: DemoRun) -> dict:
+    """Returns the facts of the stage (also `run.report.facts["voice"]` and voice.md)."""
+    from palro_svc.coordinator import instructions as instruct
     from palro_svc.coordinator.qlearning import QConfig
-    from palro_svc.voice import instruct
+    from palro_svc.voice.simulated import LISTENER_SYNONYMS, SimulatedInstructor
 
+    session, stack, config, report, out = run.session, run.stack, run.config, run.report, run.out
     t0 = time.monotonic()
     names = [p.stem for p in choreo.shipped("exp2_*.toml")]
-    takes = record(session, robot, names, config.seconds_per_take, report)
-    job = train(session, takes, "exp2", config.voice_iterations)
+    takes = run.record(names, config.seconds_per_take)
+    job = run.train(takes, "exp2", config.voice_iterations)
     spool = out / "logs" / "voice-spool"
-    syn = [a for s in instruct.LISTENER_SYNONYMS for a in ("--synonym", s)]
+    syn = [a for s in LISTENER_SYNONYMS for a in ("--synonym", s)]
     stack.start("listen", "--robot", config.robot, "--watch", str(spool), *syn, name="listener")
     stack.wait_alive(session, ["listener"])
     report.say("listener up: the simulated instructor speaks into its spool folder")
     cfg = instruct.InstructConfig(bus=bus.BusConfig(robot=config.robot), actions=list(takes), model_id=job.model_id,
                                   q=QConfig(seed=config.seed), trials=INSTRUCTION_TRIALS,
                                   table=out / "instruct_table.json")
-    speaker = instruct.SimulatedInstructor(spool, cfg.instructions, instruct.INTENDED, seed=config.seed)
+    speaker = SimulatedInstructor(spool, cfg.instructions, instruct.INTENDED, seed=config.seed)
     q, history = instruct.learn(session, cfg, threading.Event(), speaker)
     mapping = instruct.greedy_mapping(q, cfg.actions, cfg.instructions)
     right = {ins: instruct.INTENDED[ins] == prim for ins, prim in mapping.items()}

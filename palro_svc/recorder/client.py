@@ -15,7 +15,6 @@ import numpy as np
 
 from palro.v1 import common_pb2, recorder_pb2
 from palro_svc import bus
-from palro_svc.errors import BusError, RemoteError
 from palro_svc.bus.keys import RobotKeys, check_chunk
 
 METHODS = {
@@ -72,12 +71,7 @@ class _Client:
         self.timeout = timeout
 
     def _call(self, key: str, req, reply_type):
-        try:
-            return bus.call(self.session, key, req, reply_type, self.timeout)
-        except RemoteError:  # already the remote domain error (NotFound, ...)
-            raise
-        except BusError:
-            raise BusError(f"no recorder answers on {key}: is `palro recorder` running?") from None
+        return bus.call(self.session, key, req, reply_type, self.timeout, service="recorder")
 
 
 class TakesClient(_Client):

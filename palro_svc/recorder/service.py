@@ -144,7 +144,7 @@ class Recorder:
             raise BadRequest(f"max_duration_s {req.max_duration_s:g} s: a take lasts at most "
                              f"{self.config.max_take_s:g} s (the recorder's --max-take)")
         if time.monotonic() - self._last_state > self.config.state_timeout_s:
-            raise BusError(f"no joint state on {self.keys.state}: is the robot (palro sim) running?")
+            raise BusError(f"no joint state on {self.keys.state}: {bus.running_hint('sim')}")
         model = self._robot.model(timeout=3.0)
         self._recover_parts()  # a take a full disk ended, now that there may be room
         meta = recorder_pb2.TakeMeta(

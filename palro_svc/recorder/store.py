@@ -99,8 +99,10 @@ class TakeStore:
         for name in self.names():
             try:
                 out.append(self.meta(name))
-            except (BadRequest, NotFound, OSError) as exc:
-                log.warning("skipping %s: %s", name, exc)
+            except NotFound:  # deleted meanwhile
+                continue
+            except Exception as exc:  # a damaged file (mcap's EndOfFile, a bad record, ...) hides no other
+                log.warning("skipping damaged take %s: %s: %s", name, type(exc).__name__, exc)
         return out
 
     def load(self, name: str) -> recorder_pb2.Take:

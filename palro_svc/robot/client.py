@@ -40,14 +40,8 @@ class RobotClient:
     # -- queries -----------------------------------------------------------
     def model(self, timeout: float = 5.0) -> RobotModel:
         if self._model is None:
-            try:
-                desc = bus.call(self.session, self.keys.description, common_pb2.Empty(),
-                                robot_pb2.RobotDescription, timeout)
-            except BusError:
-                raise BusError(
-                    f"robot {self.keys.robot!r} does not answer on {self.keys.description}: "
-                    "is `palro sim` (or its hardware adapter) running?"
-                ) from None
+            desc = bus.call(self.session, self.keys.description, common_pb2.Empty(),
+                            robot_pb2.RobotDescription, timeout, service="sim")
             self._model = RobotModel.from_description(desc)
         return self._model
 

@@ -105,8 +105,9 @@ class RobotNode:
         self.last_source = ""
         self.holding = False
         self._latency_us: deque[float] = deque(maxlen=2000)
-        # Rule 5: source -> (stamp_ns, seq) of its newest applied target.
-        self._order: dict[str, tuple[int, int]] = {}
+        # Rule 5: source -> [stamp_ns, seq, robot time of the first and of
+        # the last stale target since] of its newest applied target.
+        self._order: dict[str, list] = {}
         self._render_lock = threading.Lock()
         self._render_free_at = 0.0
         self._wall0 = 0.0
@@ -237,25 +238,37 @@ class RobotNode:
         that arrives after a newer one of the same sender is dropped and
         counted. Newer = a later stamp, or the same stamp and a greater seq;
         a stamp far off the robot's clock is ignored (ordered by seq alone),
-        a seq of 1 again with no usable stamp is a sender's restart."""
+        a seq of 1 again with no usable stamp is a sender's restart. A sender
+        whose every target has been stale for the watchdog time has had its
+        clock stepped back (a late straggler is one target, and the sender's
+        fresh ones keep arriving between): its order starts afresh, so the
+        robot follows it again within the watchdog time."""
         stamp = msg.stamp_ns if abs(now_ns - msg.stamp_ns) < ORDER_WINDOW_S * 1e9 else 0
         seq = msg.seq
         if not stamp and not seq:
             return False  # an unordered sender: arrival order
         last = self._order.get(msg.source)
         if last is not None:
-            last_stamp, last_seq = last
+            last_stamp, last_seq, stale_since, stale_last = last
             if stamp and last_stamp:
                 stale = stamp < last_stamp or (stamp == last_stamp and seq <= last_seq)
             else:
                 stale = 1 < seq <= last_seq
             if stale:
-                older = "an older stamp_ns" if stamp and last_stamp and stamp < last_stamp else f"seq {seq}"
-                self.refusals.refuse("stale", f"target from {msg.source or '?'} is older than one already "
-                                              f"applied ({older} after seq {last_seq})")
-                return True
+                # A streak is stale targets arriving on and on; stragglers
+                # apart by a silence as long as the watchdog time make none.
+                if stale_since is None or self.t - stale_last > self.config.watchdog_s:
+                    last[2] = stale_since = self.t
+                last[3] = self.t
+                if self.t - stale_since < self.config.watchdog_s:
+                    older = "an older stamp_ns" if stamp and last_stamp and stamp < last_stamp else f"seq {seq}"
+                    self.refusals.refuse("stale", f"target from {msg.source or '?'} is older than one already "
+                                                  f"applied ({older} after seq {last_seq})")
+                    return True
+                log.warning("every target from %s has been stale for %.2f s: its clock or seq went back; "
+                            "following it again from this one", msg.source or "?", self.t - stale_since)
         self._order.pop(msg.source, None)
-        self._order[msg.source] = (stamp, seq)
+        self._order[msg.source] = [stamp, seq, None, None]
         if len(self._order) > MAX_SOURCES:
             self._order.pop(next(iter(self._order)))
         return False

@@ -12,16 +12,13 @@ import numpy as np
 
 from palro.v1 import common_pb2, trainer_pb2
 from palro_svc import bus
-from palro_svc.errors import BusError, NotFound
+from palro_svc.errors import BadRequest, NotFound
 from palro_svc.rnnpb.data import STEP_S
 from palro_svc.bus.keys import DEFAULT_ROBOT, MODELS_GET, MODELS_INFO, MODELS_LIST
 
 
 def _call(session, key, req, reply_type, timeout=15.0):
-    try:
-        return bus.call(session, key, req, reply_type, timeout)
-    except BusError:
-        raise BusError("the trainer does not answer on palro/models/*: is `palro trainer` running?") from None
+    return bus.call(session, key, req, reply_type, timeout, service="trainer")
 
 
 def list_models(session) -> list[trainer_pb2.ModelInfo]:
@@ -62,13 +59,20 @@ class LoadedModel:
         return self.info.step_s or STEP_S
 
     def primitive(self, ref: str) -> trainer_pb2.Primitive:
-        """By name, or by 1-based index as text ("3" is the third primitive)."""
+        """By name, or by 1-based index as text ("3" is the third primitive).
+        Digits that are no index ("²", or thousands of them, which int()
+        refuses) make a malformed request, not a missing primitive."""
         if ref in self.primitives:
             return self.primitives[ref]
-        if ref.isdigit() and 1 <= int(ref) <= len(self.order):
-            return self.primitives[self.order[int(ref) - 1]]
+        shown = repr(ref[:40]) + ("…" if len(ref) > 40 else "")  # a huge ref must not make a huge error
+        if ref.isdigit():
+            if not ref.isascii() or len(ref) > 9:
+                raise BadRequest(f"primitive {shown} is neither a name of model {self.model_id} nor a 1-based "
+                                 f"number (at most {len(self.order)}, digits 0-9)")
+            if 1 <= int(ref) <= len(self.order):
+                return self.primitives[self.order[int(ref) - 1]]
         raise NotFound(
-            f"model {self.model_id} has no primitive {ref!r}; it has: "
+            f"model {self.model_id} has no primitive {shown}; it has: "
             + ", ".join(f"{i + 1}={n}" for i, n in enumerate(self.order))
         )
 

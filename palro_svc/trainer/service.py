@@ -24,6 +24,7 @@ import json
 import logging
 import queue
 import re
+import shutil
 import threading
 import time
 from dataclasses import dataclass
@@ -36,7 +37,7 @@ from palro.v1 import common_pb2, recorder_pb2, robot_pb2, trainer_pb2
 from palro_svc import bus
 from palro_svc.bus.keys import DEFAULT_ROBOT
 from palro_svc.recorder.client import TakesClient
-from palro_svc.errors import BadRequest, BusError, NotFound, PalroError
+from palro_svc.errors import BadRequest, Busy, BusError, NotFound, PalroError
 from palro_svc.bus.keys import (
     MODELS_GET, MODELS_INFO, MODELS_LIST, TRAINER_CANCEL, TRAINER_JOB, TRAINER_JOBS,
     TRAINER_PROGRESS, TRAINER_TRAIN, RobotKeys,
@@ -73,9 +74,10 @@ class TrainerConfig:
 
 def fetch_robot(session, robot: str) -> RobotModel:
     try:
-        desc = bus.call(session, RobotKeys(robot).description, common_pb2.Empty(), robot_pb2.RobotDescription, 10.0)
-    except BusError:
-        raise BusError(f"robot {robot!r} does not answer: the trainer scales joints by the robot's limits") from None
+        desc = bus.call(session, RobotKeys(robot).description, common_pb2.Empty(), robot_pb2.RobotDescription, 10.0,
+                        service="sim")
+    except BusError as exc:
+        raise BusError(f"the trainer scales joints by the robot's limits: {exc}") from None
     return RobotModel.from_description(desc)
 
 
@@ -306,7 +308,12 @@ class TrainerService:
         with self._lock:
             ids = self._job_ids()
             job_id = f"j{(int(ids[-1][1:]) + 1) if ids else 1:04d}"
-            JobDir(self.jobs_root, job_id).write_request(stored, data)
+            try:
+                JobDir(self.jobs_root, job_id).write_request(stored, data)
+            except OSError as exc:  # a full disk: refuse the job, keep serving
+                shutil.rmtree(self.jobs_root / job_id, ignore_errors=True)
+                raise Busy(f"cannot queue the job: {exc.strerror or exc} in {self.jobs_root}: "
+                           "free some space and try again") from None
         st = trainer_pb2.JobStatus(job_id=job_id, state="queued", iterations=iterations,
                                    takes=list(req.takes), preset=preset, optimizer=optimizer, warnings=warnings,
                                    from_model=stored.from_model)
@@ -386,6 +393,9 @@ class TrainerService:
                 self._train(job_id, stop)
             except PalroError as exc:
                 self._fail(job_id, str(exc))
+            except OSError as exc:  # a checkpoint on a full disk
+                self._fail(job_id, f"cannot write to {self.jobs_root}: {exc.strerror or exc}: free some space "
+                                   "and train again")
             except Exception as exc:  # a bug must fail the job, not the service
                 log.exception("job %s failed", job_id)
                 self._fail(job_id, f"internal error: {exc}")
@@ -394,7 +404,11 @@ class TrainerService:
         st = trainer_pb2.JobStatus()
         st.CopyFrom(self._find(job_id))
         st.state, st.error = "failed", message
-        self._set(st)
+        try:
+            self._set(st)
+        except OSError as exc:  # a full disk: the job thread goes on, the failure is known in memory
+            log.error("job %s: cannot record its failure on disk (%s)", job_id, exc.strerror or exc)
+            self._set(st, persist=False)
 
     def _train(self, job_id: str, stop: threading.Event) -> None:
         from palro_svc.rnnpb.config import stored_config

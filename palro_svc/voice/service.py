@@ -281,7 +281,8 @@ def run(cfg: ListenerConfig, stop: threading.Event, on_heard: Callable[[Heard], 
         return listen
 
     try:
-        bus.run_service(SERVICE, cfg.bus, setup, stop)
+        # Files are read without a router: do not wait for one.
+        bus.run_service(SERVICE, cfg.bus, setup, stop, wait_for_router=not cfg.wav)
     except BusError as exc:
         if joined.is_set() or not cfg.wav:
             raise

@@ -1,4 +1,5 @@
-"""The main job's Q-learning stage (`palro demo`): the paper's step (iii).
+"""The main job's Q-learning stage (`palro demo`): the paper's step (iii),
+a stage like jobs/voice_stage.py (`run_stage(run)`, jobs/demo_run.py).
 
 1. Figure 5 (a) without a robot: `learning_curve` (10 runs, a judge that
    knows the target), as `compose curve` computes it.
@@ -8,8 +9,8 @@
    with the same primitive names, and learns on that model: every play is
    the first `seconds` s of its primitive.
 3. The coordinator learns the dance on the emulated robot, the simulated
-   instructor judging what the robot did, until a trial succeeds
-   (at most `max_trials`).
+   instructor (started here, on the short model) judging what the robot
+   did, until a trial succeeds (at most `max_trials`).
 4. The Q table, the robot's learning curve and compose.md go into the report;
    the learned sequence is returned so that the job dances it with the full
    primitives (Figure 5 (b)).
@@ -20,8 +21,6 @@ from __future__ import annotations
 import threading
 import time
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -29,6 +28,7 @@ from palro.v1 import coordinator_pb2, trainer_pb2
 from palro_svc import bus
 from palro_svc.bus.keys import RobotKeys
 from palro_svc.errors import Conflict, PalroError
+from palro_svc.jobs.demo_run import DEMO_NOTES, DemoRun
 
 TARGET = [2, 0, 1, 2, 3]  # 3-1-2-3-4, 0-based
 TASK = "demo-dance"
@@ -65,17 +65,18 @@ def _short_takes(session, robot: str, takes: list[str], seconds: float, notes: s
     return names
 
 
-def run_stage(session, robot: str, takes: list[str], primitive_names: list[str], out: Path,
-              start_instructor: Callable[[str], None], say: Callable[[str], None], notes: str,
-              cfg: ComposeStageConfig | None = None) -> dict:
-    """Returns the facts for the report, with `sequence` the learned dance
-    as 1-based primitive numbers (text)."""
+def run_stage(run: DemoRun, cfg: ComposeStageConfig | None = None) -> dict:
+    """Returns the facts for the report (also `run.report.facts["compose"]`),
+    with `sequence` the learned dance as 1-based primitive numbers (text)."""
     from palro_svc import figures
     from palro_svc.coordinator.client import CoordinatorClient
     from palro_svc.coordinator.qlearning import QConfig, learning_curve
     from palro_svc.trainer.client import start_training
 
     cfg = cfg or ComposeStageConfig()
+    session, robot, out, say = run.session, run.config.robot, run.out, run.report.say
+    prims = list(run.model.info.primitives)
+    takes, primitive_names = [p.take for p in prims], [p.name for p in prims]
     t0 = time.monotonic()
     facts: dict = {}
     curve = learning_curve(TARGET, 4, runs=10, trials=40, design="step", on_bad="continue", cfg=QConfig(seed=0))
@@ -87,7 +88,7 @@ def run_stage(session, robot: str, takes: list[str], primitive_names: list[str],
     say(f"compose curve: the greedy policy of all 10 runs is the dance from trial {curve['first_all_greedy']} "
         "(paper: 12)")
 
-    short = _short_takes(session, robot, takes, cfg.seconds, notes)
+    short = _short_takes(session, robot, takes, cfg.seconds, DEMO_NOTES)
     req = trainer_pb2.TrainRequest(takes=short, robot=robot, preset="exp1", optimizer="adam",
                                    iterations=cfg.iterations, seed=cfg.seed, name="demo-compose",
                                    primitive_names=primitive_names)
@@ -96,7 +97,9 @@ def run_stage(session, robot: str, takes: list[str], primitive_names: list[str],
         raise PalroError(f"training the short model {job.job_id} {job.state}: {job.error}")
     say(f"trained {job.model_id} on the first {cfg.seconds:g} s of each take (RMSE {job.rmse:.4f}, "
         f"{job.elapsed_s:.0f} s) for the shortened plays")
-    start_instructor(job.model_id)
+    run.stack.start("instructor", "--robot", robot, "--target", ",".join(str(i + 1) for i in TARGET),
+                    "--model", job.model_id, "--task", TASK)
+    run.stack.wait_alive(session, ["instructor"])
 
     c = CoordinatorClient(session, robot)
     keys = RobotKeys(robot)
@@ -187,4 +190,5 @@ def run_stage(session, robot: str, takes: list[str], primitive_names: list[str],
     from palro_svc.store_io import atomic_write_text
 
     atomic_write_text(out / "compose.md", "\n".join(lines) + "\n")
+    run.report.facts["compose"] = facts
     return facts

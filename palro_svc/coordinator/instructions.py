@@ -1,4 +1,4 @@
-"""Experiment II: voice instructions mapped to learned behaviours by Q-learning (section 3.2).
+"""Experiment II: instructions mapped to learned behaviours by Q-learning (section 3.2).
 
 The states are the instructions ("shake a hand", "raise both hands", "clap
 your hands"), the actions the model's primitives (their PB vectors); one
@@ -8,20 +8,21 @@ terminal step, max_a' Q(s', a') = 0). Table 2's λ, γ, ε and R are
 `QConfig`'s defaults.
 
 The instructions and the rewards come from the bus (the listener, `palro
-say`, `palro reward`); the simulated instructor speaks them: it synthesises
-each sentence with espeak-ng and drops the WAV into the listener's spool
-directory (`palro listen --watch DIR`), so the whole loop runs by voice.
+say`, `palro reward`): this learner only reads the bus, the voice is the
+listener's. With nobody there, a simulated instructor (voice/simulated.py)
+speaks them into the listener's spool, so the whole loop runs by voice.
+One step is coordinator/qlearning.py's TrialStepper, as every learner's.
 """
 
 from __future__ import annotations
 
 import json
 import logging
-import os
 import queue
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
@@ -38,12 +39,17 @@ INSTRUCTIONS = ["shake a hand", "raise both hands", "clap your hands"]
 # What the instructor means by each instruction: the shipped Experiment II takes.
 INTENDED = {"shake a hand": "exp2_a_shake_hand", "raise both hands": "exp2_b_raise_both_hands",
             "clap your hands": "exp2_c_handclap"}
-# The simulated instructor's praise and blame. The single words "good" and
-# "bad" are the weakest phrases of the recogniser on synthetic speech
-# (docs/voice.md); these longer synonyms are configured in the listener.
-SIM_GOOD = "yes that is good"
-SIM_BAD = "no that is bad"
-LISTENER_SYNONYMS = [f"{SIM_GOOD}=good", f"{SIM_BAD}=bad"]
+
+
+class Instructor(Protocol):
+    """Who asks and judges when nobody is there (voice/simulated.py's
+    SimulatedInstructor, through the listener)."""
+
+    def ask(self) -> str: ...
+
+    def answer(self, instruction: str, primitive: str) -> bool: ...
+
+    def judge(self, instruction: str, primitive: str) -> bool: ...
 
 
 @dataclass
@@ -97,40 +103,6 @@ class BusInbox:
             s.undeclare()
 
 
-class SimulatedInstructor:
-    """Speaks instructions and judgements into the listener's spool directory."""
-
-    def __init__(self, spool: Path, instructions: list[str], intended: dict[str, str], seed: int = 0,
-                 voice=None):
-        from palro_svc.voice.synth import Voice
-
-        self.spool = Path(spool)
-        self.spool.mkdir(parents=True, exist_ok=True)
-        self.instructions = list(instructions)
-        self.intended = intended
-        self.rng = np.random.default_rng(seed)
-        self.voice = voice or Voice("en-us", 120, 50)
-        self.n = 0
-        self.cache: dict[str, np.ndarray] = {}
-
-    def say(self, text: str) -> None:
-        from palro_svc.voice.audio import write_wav
-        from palro_svc.voice.synth import pad, speak
-
-        if text not in self.cache:
-            self.cache[text] = pad(speak(text, self.voice), 0.3, 0.5)
-        self.n += 1
-        tmp = self.spool / f".{self.n:06d}.part"
-        write_wav(tmp, self.cache[text])
-        os.replace(tmp, self.spool / f"{self.n:06d}.wav")
-
-    def next_instruction(self) -> str:
-        return self.instructions[int(self.rng.integers(len(self.instructions)))]
-
-    def judge(self, instruction: str, primitive: str) -> bool:
-        return self.intended.get(instruction) == primitive
-
-
 def greedy_mapping(q: np.ndarray, actions: list[str], instructions: list[str]) -> dict[str, str]:
     return {s: actions[int(np.argmax(q[i]))] for i, s in enumerate(instructions)}
 
@@ -158,7 +130,7 @@ def _play(session, cfg: InstructConfig, primitive: str) -> None:
         model_id=cfg.model_id, primitives=[primitive], teacher_ratio=cfg.teacher_ratio, tag="instruct"))
 
 
-def learn(session, cfg: InstructConfig, stop: threading.Event, instructor: SimulatedInstructor | None = None,
+def learn(session, cfg: InstructConfig, stop: threading.Event, instructor: Instructor | None = None,
           on_trial=None) -> tuple[np.ndarray, list[TrialRecord]]:
     """The Experiment II loop. Returns Q (instructions × primitives) and the trials."""
     cfg.q.validate()
@@ -176,8 +148,7 @@ def learn(session, cfg: InstructConfig, stop: threading.Event, instructor: Simul
         while not stop.is_set() and (cfg.trials == 0 or len(history) < cfg.trials):
             said = None
             if instructor is not None:
-                said = instructor.next_instruction()
-                instructor.say(said)
+                said = instructor.ask()
             try:
                 ins = inbox.instructions.get(timeout=cfg.reward_timeout_s if instructor else 1.0)
             except queue.Empty:
@@ -200,8 +171,7 @@ def learn(session, cfg: InstructConfig, stop: threading.Event, instructor: Simul
             for attempt in range(3):
                 if instructor is not None:
                     # The instructor judges what was asked of it, not what the listener heard.
-                    ok = instructor.judge(said, primitive)
-                    instructor.say(SIM_GOOD if ok else SIM_BAD)
+                    instructor.answer(said, primitive)
                 try:
                     r = inbox.rewards.get(timeout=cfg.reward_timeout_s if instructor is None else 8.0)
                     # As the coordinator does: the sign is the judgement, R is Table 2's.
