@@ -389,9 +389,13 @@ class CoordinatorService:
                 if not ok:
                     break
                 self._streak += 1
+        # The trial and step the run starts at are in the status from the
+        # moment it says "playing" (a resumed run goes on from its file).
+        trial = rec.table.trials + 1
+        step = len(rec.played) if rec.current_trial == trial else 0
         self._set(phase="playing", task=rec.task, model_id=rec.model_id, length=rec.params.length,
                   actions=rec.table.actions, mode="learn", state_design=rec.params.state_design,
-                  on_bad=rec.params.on_bad, message="")
+                  on_bad=rec.params.on_bad, message="", trial=trial, step=step)
         self._run_thread = threading.Thread(target=self._run, args=(rec, design, active, run_stop), name="run",
                                             daemon=True)
         self._run_thread.start()
