@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import signal
+
 import typer
 
 from palro_cli import robot_cmds, services
@@ -48,6 +50,12 @@ app.add_typer(secure_cmds.secure_app, name="secure")
 
 
 def main() -> None:
+    # A job a shell starts in the background (`cmd &` in a script, nohup)
+    # inherits SIGINT ignored, and Python then installs no Ctrl-C handler:
+    # `palro up` would not stop its stack on SIGINT. Every command stops on
+    # SIGINT, however it was started.
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     app()
 
 

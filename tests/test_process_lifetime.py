@@ -55,15 +55,22 @@ def run_processes(tag: str) -> list[int]:
 class Launcher:
     """`palro up` (or demo) in a subprocess of its own, PALRO_DATA = a fresh folder."""
 
-    def __init__(self, tmp: Path, *args: str):
+    def __init__(self, tmp: Path, *args: str, sigint_ignored: bool = False):
         self.data = tmp / "data"
         self.env = dict(os.environ, PALRO_DATA=str(self.data), PYTHONUNBUFFERED="1")
         for k in ("PALRO_CONNECT", "PALRO_LISTEN", "PALRO_ZENOH_CONFIG", "PALRO_ROBOT", "PALRO_PARENT_PID"):
             self.env.pop(k, None)
         self.log_path = tmp / "launcher.log"
         self._log = open(self.log_path, "wb")
-        self.proc = subprocess.Popen(PALRO + list(args), env=self.env, cwd=ROOT, stdout=self._log,
-                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
+        # As a shell's background job starts it (`palro up &` in a script):
+        # an ignored signal stays ignored across fork and exec.
+        before = signal.signal(signal.SIGINT, signal.SIG_IGN) if sigint_ignored else None
+        try:
+            self.proc = subprocess.Popen(PALRO + list(args), env=self.env, cwd=ROOT, stdout=self._log,
+                                         stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
+        finally:
+            if sigint_ignored:
+                signal.signal(signal.SIGINT, before)
 
     @property
     def log(self) -> str:
@@ -104,8 +111,8 @@ class Launcher:
 def launch(tmp_path):
     made: list[Launcher] = []
 
-    def _launch(*args: str) -> Launcher:
-        ln = Launcher(tmp_path, *args)
+    def _launch(*args: str, sigint_ignored: bool = False) -> Launcher:
+        ln = Launcher(tmp_path, *args, sigint_ignored=sigint_ignored)
         made.append(ln)
         return ln
 
@@ -120,8 +127,9 @@ def _logged_pids(data: Path) -> list[int]:
 
 @pytest.mark.process
 @pytest.mark.timeout(150)
-def test_up_sigint_stops_the_whole_stack_promptly(launch):
-    ln = launch("up", "--port", str(free_port()))
+@pytest.mark.parametrize("started", ["from a terminal", "with SIGINT ignored"])
+def test_up_sigint_stops_the_whole_stack_promptly(launch, started):
+    ln = launch("up", "--port", str(free_port()), sigint_ignored=started == "with SIGINT ignored")
     ln.wait_up()
     pids = _logged_pids(ln.data)
     assert len(pids) == 5 and len(run_processes(str(ln.data))) >= 5
