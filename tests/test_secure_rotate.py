@@ -156,8 +156,12 @@ def test_a_config_that_does_not_load_leaves_the_router_running(tmp_path):
 
 
 def _answers_alive(stack) -> bool:
-    with bus.open_session(stack.bus_config("operator")) as s:
-        return "palro/alive/router" in bus.alive_keys(s, "palro/alive/router", timeout=2.0)
+    """The router routes; False while it cannot be joined (a reload under way)."""
+    try:
+        with bus.open_session(stack.bus_config("operator")) as s:
+            return "palro/alive/router" in bus.alive_keys(s, "palro/alive/router", timeout=2.0)
+    except BusError:
+        return False
 
 
 @pytest.mark.timeout(120)
