@@ -47,7 +47,7 @@ from palro_svc.voice import kws  # noqa: E402
 from palro_svc.voice.audio import blocks_of  # noqa: E402
 from palro_svc.voice.recognizer import (  # noqa: E402
     CONF_BIAS, CONF_WEIGHTS, DEFAULT_THRESHOLD, FEATURES, Recognizer, RecognizerConfig, Segmenter, Vocabulary,
-    confidence,
+    confidence, make_recognizer,
 )
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -88,6 +88,10 @@ def summarise(rows: list[dict]) -> dict:
 
     ph = [r for r in rows if r["kind"] == "phrase"]
     out = {"phrases": acc(ph), "per_condition": {}, "per_phrase": {}, "per_voice": {}, "false_accepts": {}}
+    # The worst error for Q-learning: a reward of the wrong sign.
+    flip = {"good": "bad", "bad": "good"}
+    out["wrong_sign"] = {"n": sum(r["text"] in flip for r in ph),
+                         "count": sum(r["text"] in flip and flip[r["text"]] in r["accepted"] for r in ph)}
     for c in sorted({r["condition"] for r in rows}, key=lambda c: list(kws.CONDITIONS).index(c) if c in kws.CONDITIONS else 9):
         out["per_condition"][c] = {"phrases": acc([r for r in ph if r["condition"] == c]),
                                    "confusable": fa([r for r in rows if r["kind"].startswith("confusable") and r["condition"] == c]),
@@ -125,8 +129,11 @@ def part_compare() -> dict:
     synth_s = time.time() - t0
     vocab = Vocabulary()
     model = kws.KwsModel.load(kws.SHIPPED)
+    # "sphinx" is the baseline (the grammar as issue 12 left it); "checked" is
+    # `palro listen`'s default since issue 16: the grammar with the reward check.
     recs = {"kws": KwsRecognizer(vocab, RecognizerConfig(engine="kws"), model=model),
-            "sphinx": Recognizer(vocab, RecognizerConfig(engine="sphinx"))}
+            "sphinx": Recognizer(vocab, RecognizerConfig(engine="sphinx")),
+            "checked": make_recognizer(vocab, RecognizerConfig(engine="sphinx"))}
     out = {"items": len(items), "synth_s": synth_s, "engine": "flite (" + ", ".join(kws.FLITE_VOICES) + ")",
            "model": {k: model.meta.get(k) for k in ("params", "train_s", "total_s", "synth_s", "train_examples",
                                                      "train_voices", "epochs", "engines", "val_accuracy")},
@@ -150,6 +157,18 @@ def part_compare() -> dict:
         out[name] = summarise(rows)
         print(name, json.dumps(out[name]["phrases"]), json.dumps({k: v["rate"] for k, v in out[name]["false_accepts"].items()}),
               flush=True)
+    from bench.voice_heldout import PIPER
+    from palro_svc.voice.synth import engine_available
+
+    if engine_available("piper"):
+        t0 = time.time()
+        p_items = build_held(seed=8, voices_=PIPER, noises_per_condition=0)
+        out["piper"] = {"items": len(p_items), "synth_s": time.time() - t0,
+                        "voices": [v.label for v in PIPER]}
+        for name, rec in recs.items():
+            if not ONLY or name in ONLY:
+                out["piper"][name] = summarise(run_items(rec, p_items))
+                print("piper", name, json.dumps(out["piper"][name]["phrases"]), flush=True)
     return out
 
 
@@ -356,7 +375,9 @@ def render_compare(c: dict) -> list[str]:
              "| held out (flite) | keyword spotter | baseline (pocketsphinx grammar + logistic confidence) |",
              "|---|---|---|",
              f"| phrases right | {pct(k['phrases'])} | {pct(b['phrases'])} |",
-             f"| phrases heard as another phrase | {k['phrases']['wrong']} | {b['phrases']['wrong']} |"]
+             f"| phrases heard as another phrase | {k['phrases']['wrong']} | {b['phrases']['wrong']} |",
+             f"| rewards of the wrong sign (good heard as bad, bad as good) | {k['wrong_sign']['count']}/{k['wrong_sign']['n']} "
+             f"| {b['wrong_sign']['count']}/{b['wrong_sign']['n']} |"]
     for key, label in (("confusable", "false accepts, confusables the model was trained on (said by flite)"),
                        ("confusable_held", "false accepts, confusables never trained on"),
                        ("speech", "false accepts, other speech"), ("noise", "false accepts, noises and coughs")):
@@ -383,10 +404,67 @@ def render_compare(c: dict) -> list[str]:
                   "accepted / noises accepted; NOT used to choose the shipped threshold): " +
                   ", ".join(f"{c['threshold']:.2f}: {100 * c['right']:.0f}/{100 * c['confusable_fa']:.1f}/"
                             f"{100 * c['noise_fa']:.1f} %" for c in k["curve"])]
+    if c.get("piper") and "kws" in c["piper"] and "sphinx" in c["piper"]:
+        lines += render_second_engine(c["piper"], c["threshold"])
+    if "checked" in c:
+        lines += render_checked(c)
     lines += ["", f"Model: {m.get('params')} weights, {c['model_bytes'] / 1024:.0f} KB on disk (float16); "
               f"trained on {m.get('train_examples')} augmented examples from {m.get('train_voices')} voices "
               f"({', '.join(m.get('engines') or [])}), {m.get('epochs')} epochs; build time {m.get('total_s')} s "
               f"(synthesis {m.get('synth_s')} s, training {m.get('train_s')} s) on one thread of a loaded 2-core machine.", ""]
+    return lines
+
+
+def render_checked(c: dict) -> list[str]:
+    """`palro listen`'s default (the grammar with the reward check) beside the grammar alone, on both held-out engines."""
+    lines = ["", "## The default: the grammar with the reward check, beside the grammar alone", "",
+             "A reward the grammar accepts is refused when the shipped keyword spotter finds the opposite reward "
+             "more likely (palro_svc/voice/recognizer.py, RewardChecked). Same clips as above.", "",
+             "| held out | phrases right: grammar alone | with the check | wrong-sign rewards: alone | with | "
+             "\"good\" right: alone | with | \"bad\" right: alone | with | confusables accepted: alone | with | "
+             "noises accepted: alone | with |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for name, part in (("flite", c), ("Piper", c.get("piper") or {})):
+        if "checked" not in part:
+            continue
+        b, k = part["sphinx"], part["checked"]
+        def conf_pct(x: dict) -> str:
+            fa = [x["false_accepts"][key] for key in ("confusable", "confusable_held")]
+            n, k = sum(f["n"] for f in fa), sum(f["accepts"] for f in fa)
+            return pct({"accepts": k, "n": n, "rate": k / max(1, n)}, "accepts")
+
+        noise = lambda x: pct(x["false_accepts"]["noise"], "accepts") if x["false_accepts"]["noise"]["n"] else "—"  # noqa: E731
+        lines.append(f"| {name} | {pct(b['phrases'])} | {pct(k['phrases'])} | {b['wrong_sign']['count']}/{b['wrong_sign']['n']} "
+                     f"| {k['wrong_sign']['count']}/{k['wrong_sign']['n']} | {pct(b['per_phrase']['good'])} "
+                     f"| {pct(k['per_phrase']['good'])} | {pct(b['per_phrase']['bad'])} | {pct(k['per_phrase']['bad'])} "
+                     f"| {conf_pct(b)} | {conf_pct(k)} | {noise(b)} | {noise(k)} |")
+    return lines + [""]
+
+
+def render_second_engine(p: dict, threshold: dict) -> list[str]:
+    """The second held-out engine (Piper) beside the first, same recognisers, same thresholds."""
+    k, b = p["kws"], p["sphinx"]
+    lines = ["", f"## The second held-out engine: Piper ({', '.join(p['voices'])})", "",
+             f"{p['items']} clips of a Piper voice (a neural voice trained on one person's recordings; never used in "
+             "training or tuning) at three speeds; the phrases in five conditions, the confusables and other speech "
+             f"clean, at 10 dB and far-field. Thresholds as above (kws {threshold['kws']:.2f}, baseline "
+             f"{threshold['sphinx']:.2f}).", "",
+             "| held out (Piper) | keyword spotter | baseline |", "|---|---|---|",
+             f"| phrases right | {pct(k['phrases'])} | {pct(b['phrases'])} |",
+             f"| rewards of the wrong sign (good heard as bad, bad as good) | {k['wrong_sign']['count']}/{k['wrong_sign']['n']} "
+             f"| {b['wrong_sign']['count']}/{b['wrong_sign']['n']} |"]
+    for key, label in (("confusable", "false accepts, confusables the model was trained on (said by Piper)"),
+                       ("confusable_held", "false accepts, confusables never trained on"),
+                       ("speech", "false accepts, other speech")):
+        lines.append(f"| {label} | {pct(k['false_accepts'][key], 'accepts')} | {pct(b['false_accepts'][key], 'accepts')} |")
+    for ph in k["per_phrase"]:
+        lines.append(f"| \"{ph}\" right | {pct(k['per_phrase'][ph])} | {pct(b['per_phrase'][ph])} |")
+    for cond in k["per_condition"]:
+        lines.append(f"| {cond}: phrases right | {pct(k['per_condition'][cond]['phrases'])} "
+                     f"| {pct(b['per_condition'][cond]['phrases'])} |")
+    for name, x in (("keyword spotter", k), ("baseline", b)):
+        ex = [e for key in ("confusable", "confusable_held", "speech") for e in x["false_accepts"][key]["examples"]]
+        lines.append("")
+        lines.append(f"- {name}, false accepts on Piper (examples): " + ("; ".join(ex[:12]) or "none"))
     return lines
 
 

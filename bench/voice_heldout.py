@@ -22,6 +22,10 @@ from palro_svc.voice.synth import NOISES, Voice, noise, speak_many  # noqa: E402
 
 PHRASES = ["good", "bad", "shake a hand", "raise both hands", "clap your hands"]
 SPEEDS = (125, 190)
+# The second held-out engine: a Piper voice (neural, trained on one person's
+# recordings), never used in training or tuning either; its speeds span both
+# of flite's. Noises are the same for every engine and are measured once.
+PIPER = [Voice("joe", s, engine="piper") for s in (125, 160, 190)]
 # The phrases in every condition; the near misses in three (the machine the
 # bench runs on is small, and the baseline decodes each clip twice).
 OTHER_CONDITIONS = ("clean", "snr10", "far")

@@ -59,6 +59,9 @@ def listen(
     user: Annotated[Optional[str], typer.Option(help="use the voice enrolled under this name "
                                                 "(`palro listen enroll --user NAME`)")] = None,
     repeats: Annotated[int, typer.Option(help="enroll: recordings per phrase from the microphone (3-5)")] = 3,
+    reward_check: Annotated[bool, typer.Option("--reward-check/--no-reward-check",
+                                               help="sphinx: refuse a reward the keyword spotter hears as the "
+                                               "opposite reward (docs/voice.md)")] = True,
     bus: busmod.BusConfig,
 ) -> None:
     """Listen to the instructor: spoken good/bad become Rewards, instructions Instructions, on the bus.
@@ -85,7 +88,7 @@ def listen(
     if (files or [])[:1] == [Path("enroll")]:
         return _enroll(vocab, user or "default", list(wav or []) + list(files[1:]), wav_dir, device, repeats)
     files = audio.wav_files(given, wav_dir) if (given or wav_dir) else []
-    rc = RecognizerConfig(threshold=threshold, engine=engine, user=user)
+    rc = RecognizerConfig(threshold=threshold, engine=engine, user=user, reward_check=reward_check)
     setup_logging("listener")
     stop = install_stop_signals()
 

@@ -142,6 +142,10 @@ class RecognizerConfig:
     weights: tuple[float, ...] | None = None
     """Confidence weights in FEATURES order (None: CONF_WEIGHTS); the bench fits them."""
     bias: float | None = None
+    reward_check: bool = True
+    """sphinx: refuse a reward the keyword spotter hears as the opposite
+    reward (RewardChecked). On speech neither was tuned on the grammar gives
+    rewards of the wrong sign, the spotter almost never does (docs/voice.md)."""
 
 
 @dataclass
@@ -371,14 +375,81 @@ class KwsRecognizer:
         return self.finish(0.0, len(x) / RATE)
 
 
+class RewardChecked:
+    """The grammar's results, with one more refusal: a reward ("good" or
+    "bad", or a synonym) that the keyword spotter finds more likely to be the
+    opposite reward is refused ("opposite reward").
+
+    The two fail differently on voices neither was tuned on: the grammar hears
+    the words but confuses them (flite and Piper: 9 rewards of the wrong sign
+    in 110), the spotter rarely accepts but ranks good against bad right (no
+    reward of the wrong sign there). The check compares two of the spotter's
+    probabilities, no threshold; it runs only on rewards, after the grammar
+    has accepted one (7-35 ms)."""
+
+    def __init__(self, primary: Recognizer, checker: KwsRecognizer):
+        self.primary, self.checker = primary, checker
+        self.cfg, self.vocab, self.threshold = primary.cfg, primary.vocab, primary.threshold
+        # The spotter was trained on clips with silence before the speech;
+        # the grammar's features were fitted without it: only the spotter
+        # gets the segmenter's preroll.
+        self.preroll_s = checker.preroll_s
+        self.describe = primary.describe + "; a reward the keyword spotter hears as the opposite reward is refused"
+        kinds = [self.vocab.kind(c) if c in self.vocab.phrases() else "" for c in checker.model.classes]
+        self._good = np.array([k == "good" for k in kinds])
+        self._bad = np.array([k == "bad" for k in kinds])
+
+    def begin(self) -> None:
+        self.primary.begin()
+        self.checker.begin()
+
+    def feed_preroll(self, x: np.ndarray) -> None:
+        self.checker.feed(x)
+
+    def feed(self, x: np.ndarray) -> None:
+        self.primary.feed(x)
+        self.checker.feed(x)
+
+    def finish(self, start_s: float = 0.0, end_s: float = 0.0) -> Result:
+        res = self.primary.finish(start_s, end_s)
+        if res.accepted and res.kind in ("good", "bad") and self.checker._buf:
+            q = self.checker.scores(np.concatenate(self.checker._buf))
+            same, other = (self._good, self._bad) if res.kind == "good" else (self._bad, self._good)
+            if q[other].sum() > q[same].sum():
+                res.accepted, res.text, res.kind, res.reason = False, "", "", "opposite reward"
+        return res
+
+    def recognize(self, x: np.ndarray) -> Result:
+        self.begin()
+        self.feed(x)
+        return self.finish(0.0, len(x) / RATE)
+
+
 def make_recognizer(vocab: Vocabulary, cfg: RecognizerConfig | None = None, progress=None):
     """The recogniser `cfg.engine` names."""
     cfg = cfg or RecognizerConfig()
     if cfg.engine == "kws" or cfg.user:
         return KwsRecognizer(vocab, cfg, progress=progress)
     if cfg.engine == "sphinx":
-        return Recognizer(vocab, cfg)
+        rec = Recognizer(vocab, cfg)
+        checker = reward_checker(rec.vocab, cfg) if cfg.reward_check else None
+        return RewardChecked(rec, checker) if checker is not None else rec
     raise BadRequest(f"unknown recogniser {cfg.engine!r}: use kws or sphinx")
+
+
+def reward_checker(vocab: Vocabulary, cfg: RecognizerConfig) -> KwsRecognizer | None:
+    """The shipped keyword spotter, when it knows every reward phrase of the
+    vocabulary and both kinds are there to compare (else no check: adapting
+    the spotter to a new reward phrase takes minutes, `--engine kws` does it)."""
+    from palro_svc.voice import kws
+
+    rewards = vocab.good + vocab.bad + [k for k, c in vocab.synonyms.items() if c in vocab.good + vocab.bad]
+    if not vocab.good or not vocab.bad:
+        return None
+    model = kws.KwsModel.load(kws.SHIPPED)
+    if not model.covers(rewards):
+        return None
+    return KwsRecognizer(vocab, RecognizerConfig(engine="kws", threshold=0.0), model=model)
 
 
 class Segmenter:
@@ -422,7 +493,7 @@ class Segmenter:
         s0 = int(round(self._start * RATE)) - first
         lo = max(0, s0 - pre)
         if 0 < s0 <= len(hist):
-            self.rec.feed(hist[lo:s0])
+            getattr(self.rec, "feed_preroll", self.rec.feed)(hist[lo:s0])
 
     def _pcm(self, x: np.ndarray) -> bytes:
         return to_pcm16(x).tobytes()
