@@ -82,3 +82,40 @@ def test_palro_listen_files_reports_the_refusal(tmp_path):
     assert got[1]["text"] == "bad" and got[1]["kind"] == "bad"
     without = lines("--no-reward-check")
     assert without[0]["text"] == "bad", "without the check the slow good is taken as bad"
+
+
+@pytest.mark.timeout(180)
+def test_the_wrong_sign_reward_never_reaches_the_bus(stack, tmp_path):
+    import threading
+    import time
+
+    from palro.v1 import coordinator_pb2
+    from palro_svc import bus
+    from palro_svc.bus.keys import RobotKeys
+    from tests.conftest import wait_for
+
+    slow_good, bad = tmp_path / "a_slow_good.wav", tmp_path / "b_bad.wav"
+    write_wav(slow_good, pad(speak(*SLOW_GOOD)))
+    write_wav(bad, pad(speak("bad", Voice("joe", 160, engine="piper"))))
+    got: list = []
+    lock = threading.Lock()
+    with bus.open_session(stack.bus_config()) as s:
+        bus.subscribe(s, RobotKeys("r1").reward, coordinator_pb2.Reward,
+                      lambda m: (lock.acquire(), got.append((m.value, m.utterance)), lock.release()))
+        r = stack.run("listen", str(slow_good), str(bad), "--json", timeout=120)
+        assert r.returncode == 0, r.stderr[-1500:]
+        wait_for(lambda: len(got) >= 1, 10, 0.05, "the reward for b_bad.wav")
+        time.sleep(0.5)   # anything else would have arrived by now
+        with lock:
+            checked = list(got)
+        got.clear()
+        # The same files without the check: the slow "good" goes out as bad.
+        r = stack.run("listen", str(slow_good), str(bad), "--json", "--no-reward-check", timeout=120)
+        assert r.returncode == 0, r.stderr[-1500:]
+        wait_for(lambda: len(got) >= 2, 10, 0.05, "both rewards")
+        with lock:
+            unchecked = list(got)
+    assert checked == [(-0.1, "bad")]
+    assert sorted(unchecked) == [(-0.1, "bad"), (-0.1, "bad")]
+    lines = [json.loads(x) for x in r.stdout.splitlines() if x.startswith("{")]
+    assert [d["published"] for d in lines] == ["reward -0.1", "reward -0.1"]
