@@ -342,6 +342,10 @@ class KwsRecognizer:
         self._buf.append(np.asarray(x, np.float32))
         self._frames += len(x)
 
+    def utterance(self) -> np.ndarray:
+        """The audio fed since `begin`."""
+        return np.concatenate(self._buf) if self._buf else np.zeros(0, np.float32)
+
     def scores(self, x: np.ndarray) -> np.ndarray:
         """Class probabilities of one utterance, inactive classes folded into "something else"."""
         from palro_svc.voice import kws
@@ -355,7 +359,7 @@ class KwsRecognizer:
     def finish(self, start_s: float = 0.0, end_s: float = 0.0) -> Result:
         from palro_svc.voice import kws
 
-        x = np.concatenate(self._buf) if self._buf else np.zeros(0, np.float32)
+        x = self.utterance()
         if len(x) < kws.WIN:
             return Result("", "", "", 0.0, 0.0, False, "no phrase", start_s, end_s, self._frames)
         q = self.scores(x)
@@ -412,8 +416,9 @@ class RewardChecked:
 
     def finish(self, start_s: float = 0.0, end_s: float = 0.0) -> Result:
         res = self.primary.finish(start_s, end_s)
-        if res.accepted and res.kind in ("good", "bad") and self.checker._buf:
-            q = self.checker.scores(np.concatenate(self.checker._buf))
+        x = self.checker.utterance()
+        if res.accepted and res.kind in ("good", "bad") and len(x):
+            q = self.checker.scores(x)
             same, other = (self._good, self._bad) if res.kind == "good" else (self._bad, self._good)
             if q[other].sum() > q[same].sum():
                 res.accepted, res.text, res.kind, res.reason = False, "", "", "opposite reward"
@@ -432,20 +437,20 @@ def make_recognizer(vocab: Vocabulary, cfg: RecognizerConfig | None = None, prog
         return KwsRecognizer(vocab, cfg, progress=progress)
     if cfg.engine == "sphinx":
         rec = Recognizer(vocab, cfg)
-        checker = reward_checker(rec.vocab, cfg) if cfg.reward_check else None
+        checker = reward_checker(rec.vocab) if cfg.reward_check else None
         return RewardChecked(rec, checker) if checker is not None else rec
     raise BadRequest(f"unknown recogniser {cfg.engine!r}: use kws or sphinx")
 
 
-def reward_checker(vocab: Vocabulary, cfg: RecognizerConfig) -> KwsRecognizer | None:
+def reward_checker(vocab: Vocabulary) -> KwsRecognizer | None:
     """The shipped keyword spotter, when it knows every reward phrase of the
     vocabulary and both kinds are there to compare (else no check: adapting
     the spotter to a new reward phrase takes minutes, `--engine kws` does it)."""
     from palro_svc.voice import kws
 
-    rewards = vocab.good + vocab.bad + [k for k, c in vocab.synonyms.items() if c in vocab.good + vocab.bad]
     if not vocab.good or not vocab.bad:
         return None
+    rewards = vocab.good + vocab.bad + [k for k, c in vocab.synonyms.items() if c in vocab.good + vocab.bad]
     model = kws.KwsModel.load(kws.SHIPPED)
     if not model.covers(rewards):
         return None

@@ -60,7 +60,7 @@ def engine_available(engine: str) -> bool:
 
 
 def _exe(engine: str) -> str:
-    if engine not in _EXE and engine != "piper":
+    if engine not in _EXE:
         raise BadRequest(f"unknown synthesiser {engine!r}: use one of {', '.join(ENGINES)}")
     exe = shutil.which(_EXE[engine])
     if exe is None:
@@ -223,13 +223,14 @@ def _piper(texts: list[str], voice: Voice) -> list[np.ndarray]:
     # test that repeat).
     scale = f"{160.0 / max(40, voice.speed):.3f}"
     with tempfile.TemporaryDirectory(prefix="palro-tts-") as tmp:
-        proc = subprocess.run([sys.executable, "-m", "piper", "-m", str(mod.model_path()), "-c", str(mod.config_path()),
-                               "--length-scale", scale, "--noise-scale", "0", "--noise-w-scale", "0", "-d", tmp], input="\n".join(texts).encode(),
-                              capture_output=True, timeout=60 + 2 * len(texts))
+        cmd = [sys.executable, "-m", "piper", "-m", str(mod.model_path()), "-c", str(mod.config_path()),
+               "--length-scale", scale, "--noise-scale", "0", "--noise-w-scale", "0", "-d", tmp]
+        proc = subprocess.run(cmd, input="\n".join(texts).encode(), capture_output=True, timeout=60 + 2 * len(texts))
         # One file per line, named by a monotonic clock: their order is the lines'.
         files = sorted(Path(tmp).glob("*.wav"), key=lambda f: int(f.stem))
         if proc.returncode != 0 or len(files) != len(texts):
-            raise BadRequest(f"piper failed for voice {voice.name!r}: {proc.stderr.decode(errors='replace').strip()[-200:]}")
+            raise BadRequest(f"piper failed for voice {voice.name!r}: "
+                             f"{proc.stderr.decode(errors='replace').strip()[-200:]}")
         out = []
         for f in files:
             x, rate = decode_wav(f.read_bytes(), "piper output")
