@@ -233,3 +233,30 @@ def test_a_new_phrase_is_learned_from_synthesised_speech_and_cached(tmp_path, mo
     t0 = time.monotonic()
     again = kws.model_for(phrases)
     assert again.classes == model.classes and time.monotonic() - t0 < 10
+
+
+@pytest.mark.timeout(60)
+def test_every_training_clip_of_a_vocabulary_phrase_is_labelled_with_that_phrase(monkeypatch):
+    """Issue 30: "bad" is in CONFUSABLE (a near miss of "good"), and the pass
+    that says every confusable in two voices labelled it "something else" —
+    the build taught the model that "bad" is not "bad". The synthesiser is
+    replaced by a tone and the features by a recorder of the clips, so this
+    checks the labels of the real `_examples` in seconds."""
+    import palro_svc.voice.synth as synth
+
+    monkeypatch.setattr(synth, "speak_many", lambda texts, v: [np.full(1600, 0.1, np.float32) for _ in texts])
+    seen = []
+
+    def record(clips, classes, copies, rng, progress=None, clean_copy=False):
+        seen.extend(clips)
+        return [], np.zeros(0, int)
+
+    monkeypatch.setattr(kws, "featurise", record)
+    phrases = ["good", "bad", "shake a hand", "raise both hands", "clap your hands"]
+    cfg = kws.BuildConfig.tiny(phrases)
+    rng = np.random.default_rng(0)
+    kws._examples(cfg, kws.voices(["espeak-ng"], cfg.n_espeak, cfg.seed), rng, lambda stage: None, 0.0)
+    said = [c for c in seen if c.engine != "noise"]
+    assert {c.text for c in said} & set(kws.CONFUSABLE) - set(phrases), "no confusable was said"
+    wrong = [(c.text, c.voice) for c in said if c.text in phrases and c.label != c.text]
+    assert not wrong, f"vocabulary phrases labelled something else: {wrong}"

@@ -634,14 +634,24 @@ def build(cfg: BuildConfig, progress: Callable[[str, int, int], None] | None = N
     return model
 
 
+def confusables_for(phrases: Iterable[str]) -> list[str]:
+    """CONFUSABLE without the vocabulary's own phrases: "bad" is a near miss
+    of "good" but a phrase of the default vocabulary, and said with no
+    phrases to label it (the every-confusable pass below) it was labelled
+    "something else" (issue 30)."""
+    phrases = set(phrases)
+    return [t for t in CONFUSABLE if t not in phrases]
+
+
 def _examples(cfg: BuildConfig, train_voices, rng, pr, t0):
     """The training and validation features of `build`."""
     classes = list(cfg.phrases) + [OTHER]
     val_voices = voices(["espeak-ng"], cfg.val_espeak, cfg.seed + 1000)
-    others = CONFUSABLE + SPEECH
+    confusable = confusables_for(cfg.phrases)
+    others = confusable + SPEECH
     clips = synthesise(cfg.phrases, others, train_voices, rng, cfg.others_per_voice, pr("synthesise"))
     # Every confusable in some voice even with few voices.
-    clips += synthesise([], CONFUSABLE, train_voices[:2], rng, len(CONFUSABLE))
+    clips += synthesise([], confusable, train_voices[:2], rng, len(confusable))
     val = synthesise(cfg.phrases, others, val_voices, rng, cfg.others_per_voice)
     pool = [c.audio for c in clips if c.label == OTHER][:200]
     clips += noise_clips(cfg.noises, rng, pool)
