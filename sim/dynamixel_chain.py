@@ -1,0 +1,640 @@
+"""An emulated chain of X-series Dynamixel servos on a pseudo-terminal.
+
+A host opens `chain.path` as it would a USB serial adapter (ROBOTIS'
+`dynamixel_sdk.PortHandler` through pyserial) and speaks Protocol 2.0 to it.
+One daemon thread owns the pty master: it cuts the byte stream into packets
+(`palro_sim.dynamixel_protocol`), lets each addressed servo
+(`palro_sim.dynamixel_servo`) answer, and delivers every status packet when it
+would have finished arriving on a real half-duplex bus:
+
+    t_status_end = t_instruction_end + sum over the servos answering so far of
+                   (Return Delay Time + status bytes * 10 / baud)
+    t_instruction_end = t_first_byte_seen + instruction bytes * 10 / baud
+
+10 bits a byte: start, 8 data, stop. The baud rate is the constructor's
+`baudrate` if given, else whatever the host set on the port: the pty's termios
+speed (pyserial sets B1000000 .. B4000000 there), read again for every packet.
+Time is the monotonic clock; the servos' motion is evaluated when a packet is
+served, so nothing runs between packets.
+
+How a servo refuses a bad packet: a bad CRC gets a status with the CRC error
+from the addressed servo; a garbled header, or a packet that never completes
+(no byte for `PARTIAL_PACKET_S`), gets silence. Wrong parameter counts get the
+Data Length error; see `EmulatedServo.check_write` for access and range errors.
+Broadcast instructions (other than ping, sync read and bulk read) never answer.
+
+Faults are injected from the owning process (`silence`, `corrupt`,
+`hardware_error`, `force_present`, `unplug`/`replug`), or from another one
+through the standalone entry's stdin (see `main`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import errno
+import os
+import pty
+import queue
+import random
+import select
+import signal
+import sys
+import termios
+import threading
+import time
+import tty
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
+
+from palro_sim.dynamixel_protocol import ALERT, BROADCAST_ID, Err, Framer, Inst, Packet, status
+from palro_sim.dynamixel_servo import BAUD_RATES, EmulatedServo, ServoSpec
+
+__all__ = ["EmulatedChain", "EmulatedServo", "ServoSpec", "ChainStats", "parse_ids", "main"]
+
+# A packet whose bytes stop coming for this long is dropped, as a servo's
+# receive timeout does (the SDK writes a packet in one go, so a real pause
+# means a truncated packet).
+PARTIAL_PACKET_S = 0.02
+# How long a rebooted servo is deaf before it answers again.
+REBOOT_S = 0.05
+_TERMIOS_SPEEDS = {getattr(termios, n): int(n[1:]) for n in dir(termios) if n[:1] == "B" and n[1:].isdigit()}
+
+
+@dataclass
+class ChainStats:
+    """Counters since start. `refused` counts by kind: crc, length, access,
+    range, instruction, header (garbage bytes dropped before a header),
+    partial (a packet that never completed)."""
+
+    packets: int = 0  # whole instruction packets cut from the stream
+    served: int = 0  # packets at least one servo acted on
+    status_sent: int = 0
+    corrupted_sent: int = 0
+    refused: Counter = field(default_factory=Counter)
+
+
+def parse_ids(text: str) -> list[int]:
+    """"1-20" or "1,3,5-7" -> the ids."""
+    out: list[int] = []
+    for part in text.split(","):
+        lo, _, hi = part.strip().partition("-")
+        out.extend(range(int(lo), int(hi or lo) + 1))
+    return out
+
+
+class EmulatedChain:
+    """Servos on one bus. `path` is what a host opens: the symlink `link` if
+    given (it survives unplug/replug), else the pty slave's name."""
+
+    def __init__(self, servos: Sequence[ServoSpec] | Sequence[int], *, baudrate: int | None = None,
+                 link: str | os.PathLike | None = None, time_constant_s: float = 0.05, seed: int = 0):
+        specs = [s if isinstance(s, ServoSpec) else ServoSpec(id=int(s)) for s in servos]
+        if len({s.id for s in specs}) != len(specs):
+            raise ValueError("servo ids must be unique")
+        t0 = time.monotonic()
+        self._servos = [EmulatedServo(s, t0, time_constant_s) for s in specs]
+        self.baudrate = baudrate
+        self.link = Path(link) if link is not None else None
+        self.stats = ChainStats()
+        self._rng = random.Random(seed)
+        self._silent: set[int] = set()  # kept by servo object index, so an ID change keeps the fault
+        self._corrupt: dict[int, float] = {}
+        self._lock = threading.RLock()
+        self._cmds: queue.SimpleQueue = queue.SimpleQueue()
+        self._wake_r, self._wake_w = os.pipe()
+        self._master = self._slave = -1
+        self._slave_name = ""
+        self._thread: threading.Thread | None = None
+        self._running = False
+        self._out: list[tuple[float, bytes]] = []  # (due, packet), due ascending
+        self._framer = Framer()
+        self._last_rx = 0.0
+
+    # --- life --------------------------------------------------------------
+    @property
+    def path(self) -> str:
+        return str(self.link) if self.link is not None else self._slave_name
+
+    def start(self) -> "EmulatedChain":
+        self._open_pty()
+        self._running = True
+        self._thread = threading.Thread(target=self._loop, name="dynamixel-chain", daemon=True)
+        self._thread.start()
+        return self
+
+    def close(self):
+        if self._thread is not None:
+            self._call(lambda: setattr(self, "_running", False))
+            self._thread.join(timeout=5)
+            self._thread = None
+        self._close_pty()
+        for fd in (self._wake_r, self._wake_w):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+        self._wake_r = self._wake_w = -1
+
+    def __enter__(self) -> "EmulatedChain":
+        return self.start()
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def _open_pty(self):
+        self._master, self._slave = pty.openpty()
+        # Raw before any host opens it: a fresh pty echoes and maps CR to LF,
+        # which would mangle binary packets written before pyserial sets it raw.
+        tty.setraw(self._slave)
+        os.set_blocking(self._master, False)
+        self._slave_name = os.ttyname(self._slave)
+        self._framer = Framer()
+        self._out.clear()
+        if self.link is not None:
+            tmp = self.link.with_name(self.link.name + ".tmp")
+            tmp.unlink(missing_ok=True)
+            os.symlink(self._slave_name, tmp)
+            os.replace(tmp, self.link)  # atomic: a host never sees the link missing on replug
+
+    def _close_pty(self):
+        if self.link is not None and self.link.is_symlink():
+            self.link.unlink(missing_ok=True)
+        # The master closing is what the host's open port sees as the adapter vanishing.
+        for fd in (self._master, self._slave):
+            if fd >= 0:
+                os.close(fd)
+        self._master = self._slave = -1
+
+    def _call(self, fn: Callable[[], object]):
+        """Run fn on the device thread (it owns the fds) and wait for it."""
+        if self._thread is None or not self._thread.is_alive():
+            return fn()
+        done = threading.Event()
+        box: list = []
+        self._cmds.put((fn, box, done))
+        os.write(self._wake_w, b"x")
+        if not done.wait(5):
+            raise TimeoutError("the dynamixel chain's device thread did not answer")
+        return box[0] if box else None
+
+    # --- reading state, injecting faults ------------------------------------
+    def _by_id(self, dxl_id: int) -> EmulatedServo:
+        for s in self._servos:
+            if s.get("ID") == dxl_id:
+                return s
+        raise KeyError(f"no servo with id {dxl_id}")
+
+    def servo(self, id: int) -> "ServoView":
+        return ServoView(self, self._by_id(id))
+
+    @property
+    def ids(self) -> list[int]:
+        return [s.get("ID") for s in self._servos]
+
+    def move_by_hand(self, id: int, ticks: int):
+        """A person moves the horn so that Present Position reads `ticks`. With
+        the torque on the servo holds its goal and the push has no effect."""
+        with self._lock:
+            s = self._by_id(id)
+            s.advance(time.monotonic())
+            if not s.torque:
+                s.x = float(ticks - s.get("Homing_Offset") - s.slip)
+                s.v = 0.0
+
+    def silence(self, id: int, silent: bool = True):
+        with self._lock:
+            i = self._servos.index(self._by_id(id))
+            (self._silent.add if silent else self._silent.discard)(i)
+
+    def corrupt(self, id: int, fraction: float = 1.0):
+        """That fraction of the servo's status packets leave with a bad CRC (0 heals)."""
+        with self._lock:
+            self._corrupt[self._servos.index(self._by_id(id))] = float(fraction)
+
+    def hardware_error(self, id: int, bits: int):
+        """Set Hardware Error Status bits. Those in the servo's Shutdown (63)
+        turn its torque off; any bit sets the alert bit (0x80) in every status
+        packet it sends. Only a reboot clears them."""
+        with self._lock:
+            s = self._by_id(id)
+            s.advance(time.monotonic())
+            s.set("Hardware_Error_Status", s.get("Hardware_Error_Status") | (bits & 0x3F))
+            if bits & s.get("Shutdown"):
+                s.set("Torque_Enable", 0)
+                s.v = 0.0
+
+    def force_present(self, id: int, ticks: int | None):
+        """Present Position reads `ticks` from now on, whatever the goal (a horn
+        slipped on its spline); None heals it."""
+        with self._lock:
+            s = self._by_id(id)
+            s.advance(time.monotonic())
+            s.slip = 0 if ticks is None else int(ticks) - (int(round(s.x)) + s.get("Homing_Offset"))
+
+    def unplug(self):
+        """The USB adapter vanishes: the pty master closes, the link goes."""
+        self._call(self._close_pty)
+
+    def replug(self):
+        """It comes back as a new pty, the link pointing at it."""
+        self._call(lambda: self._open_pty() if self._master < 0 else None)
+
+    @property
+    def plugged(self) -> bool:
+        return self._master >= 0
+
+    # --- the device loop ----------------------------------------------------
+    def _loop(self):
+        while self._running:
+            now = time.monotonic()
+            while self._out and self._out[0][0] <= now:
+                self._send(self._out.pop(0)[1])
+            timeout = None
+            if self._out:
+                timeout = max(0.0, self._out[0][0] - now)
+            elif self._framer.pending():
+                timeout = max(0.0, self._last_rx + PARTIAL_PACKET_S - now)
+            fds = [self._wake_r] + ([self._master] if self._master >= 0 else [])
+            readable, _, _ = select.select(fds, [], [], timeout)
+            if self._wake_r in readable:
+                os.read(self._wake_r, 512)
+                while not self._cmds.empty():
+                    fn, box, done = self._cmds.get()
+                    try:
+                        box.append(fn())
+                    finally:
+                        done.set()
+            if self._master >= 0 and self._master in readable:
+                self._receive()
+            if self._framer.pending() and time.monotonic() - self._last_rx > PARTIAL_PACKET_S and not self._out:
+                self.stats.refused["partial"] += 1
+                self._framer.drop_pending()
+
+    def _send(self, data: bytes):
+        if self._master < 0:
+            return
+        try:
+            # The host drains the pty far faster than the emulated wire; a
+            # full buffer means nobody reads, and a real bus drops it too.
+            os.write(self._master, data)
+        except OSError as e:
+            if e.errno not in (errno.EAGAIN, errno.EIO):
+                raise
+
+    def _receive(self):
+        try:
+            data = os.read(self._master, 65536)
+        except OSError as e:
+            if e.errno in (errno.EAGAIN, errno.EIO):
+                return
+            raise
+        t_seen = time.monotonic()
+        if not self._framer.pending():
+            self._first_seen = t_seen
+        self._last_rx = t_seen
+        garbage = self._framer.garbage
+        packets = self._framer.feed(data)
+        if self._framer.garbage > garbage:
+            self.stats.refused["header"] += self._framer.garbage - garbage
+        baud = self.current_baudrate()
+        t = getattr(self, "_first_seen", t_seen)
+        for p in packets:
+            t += p.size * 10.0 / baud
+            self.stats.packets += 1
+            with self._lock:
+                t = self._serve(p, t, baud)
+        self._first_seen = t_seen
+
+    def current_baudrate(self) -> int:
+        if self.baudrate:
+            return self.baudrate
+        try:
+            return _TERMIOS_SPEEDS.get(termios.tcgetattr(self._slave)[5], 1_000_000) or 1_000_000
+        except termios.error:
+            return 1_000_000
+
+    # --- serving a packet ----------------------------------------------------
+    def _listening(self, t: float) -> list[EmulatedServo]:
+        return [s for i, s in enumerate(self._servos) if i not in self._silent and t >= s.booting_until]
+
+    def _reply(self, s: EmulatedServo, t: float, err: int, params: bytes, baud: int, inst: int) -> float:
+        """Queue s's status to finish at t + its return delay + its bytes; return that time.
+        Status Return Level 0 answers only ping, 1 also reads, 2 everything."""
+        level = s.get("Status_Return_Level")
+        if inst != Inst.PING and (level == 0 or (level == 1 and inst not in (Inst.READ, Inst.SYNC_READ,
+                                                                                Inst.BULK_READ))):
+            return t
+        if s.get("Hardware_Error_Status"):
+            err |= ALERT
+        pkt = status(s.get("ID"), err, params)
+        fraction = self._corrupt.get(self._servos.index(s), 0.0)
+        if fraction and self._rng.random() < fraction:
+            pkt = pkt[:-2] + bytes([pkt[-2] ^ 0xFF, pkt[-1]])
+            self.stats.corrupted_sent += 1
+        t += s.get("Return_Delay_Time") * 2e-6 + len(pkt) * 10.0 / baud
+        self._out.append((t, pkt))
+        self._out.sort(key=lambda o: o[0])
+        self.stats.status_sent += 1
+        return t
+
+    def _serve(self, p: Packet, t: float, baud: int) -> float:
+        """Act on one instruction packet that ended on the wire at t; return
+        when the bus is free again."""
+        listening = self._listening(t)
+        for s in listening:
+            s.advance(t)
+        if p.id == BROADCAST_ID:
+            targets = listening
+        else:
+            targets = [s for s in listening if s.get("ID") == p.id]
+        if not targets:
+            return t
+        if not p.crc_ok:
+            self.stats.refused["crc"] += 1
+            if p.id != BROADCAST_ID:
+                t = self._reply(targets[0], t, Err.CRC, b"", baud, Inst.PING)
+            return t
+        self.stats.served += 1
+        handler = _HANDLERS.get(p.inst)
+        if handler is None:
+            self.stats.refused["instruction"] += 1
+            if p.id != BROADCAST_ID:
+                t = self._reply(targets[0], t, Err.INSTRUCTION, b"", baud, Inst.PING)
+            return t
+        return handler(self, p, targets, t, baud)
+
+    def _refuse(self, kind: str, err: int) -> int:
+        if err:
+            self.stats.refused[{Err.DATA_LENGTH: "length", Err.ACCESS: "access", Err.DATA_RANGE: "range"}
+                               .get(err, kind)] += 1
+        return err
+
+    def _ping(self, p, targets, t, baud):
+        if p.params:
+            return self._answer_each(p, targets, t, baud, lambda s: (self._refuse("length", Err.DATA_LENGTH), b""))
+        return self._answer_each(p, targets, t, baud, lambda s: (
+            Err.NONE, s.get("Model_Number").to_bytes(2, "little") + bytes([s.get("Firmware_Version")])))
+
+    def _answer_each(self, p, targets, t, baud, answer):
+        # Broadcast ping: every servo in id order, each after the one before it.
+        for s in sorted(targets, key=lambda s: s.get("ID")):
+            err, data = answer(s)
+            t = self._reply(s, t, err, data, baud, p.inst)
+        return t
+
+    def _read(self, p, targets, t, baud):
+        if p.id == BROADCAST_ID:
+            return t
+        s = targets[0]
+        if len(p.params) != 4:
+            return self._reply(s, t, self._refuse("length", Err.DATA_LENGTH), b"", baud, p.inst)
+        addr, length = int.from_bytes(p.params[:2], "little"), int.from_bytes(p.params[2:], "little")
+        err, data = s.read(addr, length)
+        return self._reply(s, t, self._refuse("access", err), data, baud, p.inst)
+
+    def _write(self, p, targets, t, baud):
+        if len(p.params) < 3:
+            err = self._refuse("length", Err.DATA_LENGTH)
+            return t if p.id == BROADCAST_ID else self._reply(targets[0], t, err, b"", baud, p.inst)
+        addr, data = int.from_bytes(p.params[:2], "little"), p.params[2:]
+        for s in targets:
+            err = self._refuse("write", s.write(addr, data, t))
+            if p.id != BROADCAST_ID:
+                t = self._reply(s, t, err, b"", baud, p.inst)
+        return t
+
+    def _reg_write(self, p, targets, t, baud):
+        if len(p.params) < 3:
+            err = self._refuse("length", Err.DATA_LENGTH)
+            return t if p.id == BROADCAST_ID else self._reply(targets[0], t, err, b"", baud, p.inst)
+        addr, data = int.from_bytes(p.params[:2], "little"), p.params[2:]
+        for s in targets:
+            err = self._refuse("write", s.check_write(addr, data))
+            if not err:
+                s.registered = (addr, data)
+            if p.id != BROADCAST_ID:
+                t = self._reply(s, t, err, b"", baud, p.inst)
+        return t
+
+    def _action(self, p, targets, t, baud):
+        for s in targets:
+            err = Err.NONE
+            if s.registered is not None:
+                err = self._refuse("write", s.write(*s.registered, t))
+                s.registered = None
+            if p.id != BROADCAST_ID:
+                t = self._reply(s, t, err, b"", baud, p.inst)
+        return t
+
+    def _reboot(self, p, targets, t, baud):
+        for s in targets:
+            if p.id != BROADCAST_ID:
+                t = self._reply(s, t, Err.NONE, b"", baud, p.inst)
+            s.reboot(t)
+            s.booting_until = t + REBOOT_S
+        return t
+
+    def _factory_reset(self, p, targets, t, baud):
+        # Option 0xFF resets everything, 0x01 all but the ID, 0x02 all but ID and baud rate.
+        keep = {b"\xff": (), b"\x01": ("ID",), b"\x02": ("ID", "Baud_Rate")}.get(bytes(p.params))
+        for s in targets:
+            if keep is None:
+                err = self._refuse("range", Err.DATA_RANGE)
+            else:
+                err = Err.NONE
+            if p.id != BROADCAST_ID:
+                t = self._reply(s, t, err, b"", baud, p.inst)
+            if keep is not None:
+                s.factory_reset(keep, t)
+        return t
+
+    def _sync_read(self, p, targets, t, baud):
+        # START_L START_H LEN_L LEN_H ID1 ID2 ...; each listed servo answers in
+        # list order once the status before it has ended.
+        if p.id != BROADCAST_ID or len(p.params) < 5:
+            self.stats.refused["length"] += 1
+            return t
+        addr, length = int.from_bytes(p.params[:2], "little"), int.from_bytes(p.params[2:4], "little")
+        return self._read_list(p, [(i, addr, length) for i in p.params[4:]], t, baud)
+
+    def _bulk_read(self, p, targets, t, baud):
+        # (ID, START_L, START_H, LEN_L, LEN_H) per servo.
+        if p.id != BROADCAST_ID or not p.params or len(p.params) % 5:
+            self.stats.refused["length"] += 1
+            return t
+        q = p.params
+        return self._read_list(p, [(q[k], int.from_bytes(q[k + 1:k + 3], "little"),
+                                    int.from_bytes(q[k + 3:k + 5], "little")) for k in range(0, len(q), 5)], t, baud)
+
+    def _read_list(self, p, wanted, t, baud):
+        listening = {s.get("ID"): s for s in self._listening(t)}
+        for dxl_id, addr, length in wanted:
+            s = listening.get(dxl_id)
+            if s is None:
+                # The next servo waits for this one's status, which never comes:
+                # a silent servo breaks the rest of the read, as on a real bus.
+                break
+            err, data = s.read(addr, length)
+            t = self._reply(s, t, self._refuse("access", err), data, baud, p.inst)
+        return t
+
+    def _sync_write(self, p, targets, t, baud):
+        # START_L START_H LEN_L LEN_H then (ID, DATA[LEN]) per servo; no status.
+        if p.id != BROADCAST_ID or len(p.params) < 4:
+            self.stats.refused["length"] += 1
+            return t
+        addr, length = int.from_bytes(p.params[:2], "little"), int.from_bytes(p.params[2:4], "little")
+        body = p.params[4:]
+        if length < 1 or len(body) % (length + 1):
+            self.stats.refused["length"] += 1
+            return t
+        self._write_list([(body[k], addr, body[k + 1:k + 1 + length]) for k in range(0, len(body), length + 1)], t)
+        return t
+
+    def _bulk_write(self, p, targets, t, baud):
+        # (ID, START_L, START_H, LEN_L, LEN_H, DATA[LEN]) per servo; no status.
+        q, k, items = p.params, 0, []
+        while k + 5 <= len(q):
+            length = int.from_bytes(q[k + 3:k + 5], "little")
+            items.append((q[k], int.from_bytes(q[k + 1:k + 3], "little"), q[k + 5:k + 5 + length]))
+            k += 5 + length
+        if p.id != BROADCAST_ID or k != len(q) or not items:
+            self.stats.refused["length"] += 1
+            return t
+        self._write_list(items, t)
+        return t
+
+    def _write_list(self, items, t):
+        listening = {s.get("ID"): s for s in self._listening(t)}
+        for dxl_id, addr, data in items:
+            s = listening.get(dxl_id)
+            if s is not None:
+                self._refuse("write", s.write(addr, bytes(data), t))
+
+
+_HANDLERS = {Inst.PING: EmulatedChain._ping, Inst.READ: EmulatedChain._read, Inst.WRITE: EmulatedChain._write,
+             Inst.REG_WRITE: EmulatedChain._reg_write, Inst.ACTION: EmulatedChain._action,
+             Inst.REBOOT: EmulatedChain._reboot, Inst.FACTORY_RESET: EmulatedChain._factory_reset,
+             Inst.SYNC_READ: EmulatedChain._sync_read, Inst.SYNC_WRITE: EmulatedChain._sync_write,
+             Inst.BULK_READ: EmulatedChain._bulk_read, Inst.BULK_WRITE: EmulatedChain._bulk_write}
+
+
+class ServoView:
+    """One servo's state as of now, read from the test's side."""
+
+    def __init__(self, chain: EmulatedChain, servo: EmulatedServo):
+        self._chain, self._s = chain, servo
+
+    def _now(self) -> EmulatedServo:
+        with self._chain._lock:
+            self._s.advance(time.monotonic())
+            self._s.refresh()
+        return self._s
+
+    @property
+    def present_ticks(self) -> int:
+        return self._now().get("Present_Position")
+
+    @property
+    def goal_ticks(self) -> int:
+        return self._now().get("Goal_Position")
+
+    @property
+    def torque_enabled(self) -> bool:
+        return self._now().torque
+
+    @property
+    def hardware_error(self) -> int:
+        return self._now().get("Hardware_Error_Status")
+
+    @property
+    def temperature(self) -> int:
+        return self._now().get("Present_Temperature")
+
+    @property
+    def voltage(self) -> int:
+        """0.1 V units, as Present Input Voltage (144)."""
+        return self._now().get("Present_Input_Voltage")
+
+    @property
+    def present_velocity(self) -> int:
+        return self._now().get("Present_Velocity")
+
+    @property
+    def present_current(self) -> int:
+        return self._now().get("Present_Current")
+
+    def get(self, name: str) -> int:
+        """Any control-table item by its name (palro_sim.dynamixel_servo.TABLE)."""
+        return self._now().get(name)
+
+
+# --- the standalone entry ------------------------------------------------------
+def main(argv: Sequence[str] | None = None) -> int:
+    """Serve a chain until SIGINT/SIGTERM. Prints the path to open, one line.
+
+    Faults from another process: one command a line on stdin, e.g.
+    `silence 3`, `heal 3` (answers, no corruption), `corrupt 3 0.5`,
+    `hwerror 3 0x20`, `present 3 5000`, `present 3 none`, `hand 3 1024`,
+    `unplug`, `replug`. Each prints `ok` or `error: ...`."""
+    ap = argparse.ArgumentParser(prog="python -m palro_sim.dynamixel_chain", description=main.__doc__)
+    ap.add_argument("--link", help="a symlink to the pty that survives unplug/replug")
+    ap.add_argument("--ids", default="1-20", help="servo ids, e.g. 1-20 or 1,2,5-7 (default: the OP3's 1-20)")
+    ap.add_argument("--baud", type=int, default=None,
+                    help="wire-time baud rate; default: what the host sets on the port")
+    ap.add_argument("--return-delay-us", type=int, default=ServoSpec.return_delay_us,
+                    help="every servo's Return Delay Time, in us (2 us steps)")
+    ap.add_argument("--time-constant", type=float, default=0.05, help="first-order response time constant, s")
+    ap.add_argument("--seed", type=int, default=0, help="seed for the corrupted-packet draws")
+    args = ap.parse_args(argv)
+    if args.baud is not None and args.baud not in BAUD_RATES.values():
+        ap.error(f"--baud must be one of {sorted(BAUD_RATES.values())}")
+    specs = [ServoSpec(id=i, return_delay_us=args.return_delay_us) for i in parse_ids(args.ids)]
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    with EmulatedChain(specs, baudrate=args.baud, link=args.link, time_constant_s=args.time_constant,
+                       seed=args.seed) as chain:
+        print(chain.path, flush=True)
+        threading.Thread(target=_commands, args=(chain, sys.stdin, stop), daemon=True).start()
+        while not stop.wait(0.5):
+            pass
+    return 0
+
+
+def _commands(chain: EmulatedChain, stream, stop: threading.Event):
+    for line in stream:
+        words = line.split()
+        if not words:
+            continue
+        try:
+            cmd, nums = words[0], words[1:]
+            if cmd == "silence":
+                chain.silence(int(nums[0]))
+            elif cmd == "heal":
+                chain.silence(int(nums[0]), False)
+                chain.corrupt(int(nums[0]), 0.0)
+            elif cmd == "corrupt":
+                chain.corrupt(int(nums[0]), float(nums[1]) if len(nums) > 1 else 1.0)
+            elif cmd == "hwerror":
+                chain.hardware_error(int(nums[0]), int(nums[1], 0))
+            elif cmd == "present":
+                chain.force_present(int(nums[0]), None if nums[1] == "none" else int(nums[1]))
+            elif cmd == "hand":
+                chain.move_by_hand(int(nums[0]), int(nums[1]))
+            elif cmd == "unplug":
+                chain.unplug()
+            elif cmd == "replug":
+                chain.replug()
+            else:
+                raise ValueError(f"unknown command {cmd!r}")
+            print("ok", flush=True)
+        except (ValueError, IndexError, KeyError) as e:
+            print(f"error: {e}", flush=True)
+    # stdin closed: keep serving; only a signal stops the chain.
+
+
+if __name__ == "__main__":
+    sys.exit(main())
