@@ -31,7 +31,9 @@ through the standalone entry's stdin (see `main`).
 from __future__ import annotations
 
 import argparse
+import bisect
 import errno
+import json
 import os
 import pty
 import queue
@@ -73,6 +75,29 @@ class ChainStats:
     status_sent: int = 0
     corrupted_sent: int = 0
     refused: Counter = field(default_factory=Counter)
+    # How late status packets left against their wire-time schedule (the
+    # emulator's own error: a busy machine or the GIL).
+    late_max_s: float = 0.0
+    late_sum_s: float = 0.0
+    late_over_100us: int = 0
+    late_over_1ms: int = 0
+
+    def as_dict(self) -> dict:
+        d = {k: v for k, v in vars(self).items() if k != "refused"}
+        d["refused"] = dict(self.refused)
+        d["late_mean_s"] = self.late_sum_s / self.status_sent if self.status_sent else 0.0
+        return d
+
+
+def _tight_timers():
+    """Ask Linux for 1 ns timer slack on this thread: the default 50 us would
+    let every select() wake-up overshoot a 4 Mbaud status packet's 52 us."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(29, 1, 0, 0, 0)  # PR_SET_TIMERSLACK
+    except (OSError, AttributeError):
+        pass
 
 
 def parse_ids(text: str) -> list[int]:
@@ -95,11 +120,13 @@ class EmulatedChain:
             raise ValueError("servo ids must be unique")
         t0 = time.monotonic()
         self._servos = [EmulatedServo(s, t0, time_constant_s) for s in specs]
+        for k, s in enumerate(self._servos):
+            s.index = k
         self.baudrate = baudrate
         self.link = Path(link) if link is not None else None
         self.stats = ChainStats()
         self._rng = random.Random(seed)
-        self._silent: set[int] = set()  # kept by servo object index, so an ID change keeps the fault
+        self._silent: set[int] = set()
         self._corrupt: dict[int, float] = {}
         self._lock = threading.RLock()
         self._cmds: queue.SimpleQueue = queue.SimpleQueue()
@@ -205,13 +232,14 @@ class EmulatedChain:
 
     def silence(self, id: int, silent: bool = True):
         with self._lock:
-            i = self._servos.index(self._by_id(id))
-            (self._silent.add if silent else self._silent.discard)(i)
+            (self._silent.add if silent else self._silent.discard)(self._by_id(id).index)
 
     def corrupt(self, id: int, fraction: float = 1.0):
         """That fraction of the servo's status packets leave with a bad CRC (0 heals)."""
         with self._lock:
-            self._corrupt[self._servos.index(self._by_id(id))] = float(fraction)
+            self._corrupt[self._by_id(id).index] = float(fraction)
+            if not any(self._corrupt.values()):
+                self._corrupt.clear()
 
     def hardware_error(self, id: int, bits: int):
         """Set Hardware Error Status bits. Those in the servo's Shutdown (63)
@@ -247,10 +275,13 @@ class EmulatedChain:
 
     # --- the device loop ----------------------------------------------------
     def _loop(self):
+        _tight_timers()
         while self._running:
             now = time.monotonic()
             while self._out and self._out[0][0] <= now:
-                self._send(self._out.pop(0)[1])
+                due, pkt = self._out.pop(0)
+                self._send(pkt)
+                self._count_late(now - due)
             timeout = None
             if self._out:
                 timeout = max(0.0, self._out[0][0] - now)
@@ -271,6 +302,13 @@ class EmulatedChain:
             if self._framer.pending() and time.monotonic() - self._last_rx > PARTIAL_PACKET_S and not self._out:
                 self.stats.refused["partial"] += 1
                 self._framer.drop_pending()
+
+    def _count_late(self, late: float):
+        st = self.stats
+        st.late_sum_s += late
+        st.late_max_s = max(st.late_max_s, late)
+        st.late_over_100us += late > 1e-4
+        st.late_over_1ms += late > 1e-3
 
     def _send(self, data: bytes):
         if self._master < 0:
@@ -317,7 +355,7 @@ class EmulatedChain:
 
     # --- serving a packet ----------------------------------------------------
     def _listening(self, t: float) -> list[EmulatedServo]:
-        return [s for i, s in enumerate(self._servos) if i not in self._silent and t >= s.booting_until]
+        return [s for s in self._servos if s.index not in self._silent and t >= s.booting_until]
 
     def _reply(self, s: EmulatedServo, t: float, err: int, params: bytes, baud: int, inst: int) -> float:
         """Queue s's status to finish at t + its return delay + its bytes; return that time.
@@ -329,13 +367,12 @@ class EmulatedChain:
         if s.get("Hardware_Error_Status"):
             err |= ALERT
         pkt = status(s.get("ID"), err, params)
-        fraction = self._corrupt.get(self._servos.index(s), 0.0)
+        fraction = self._corrupt.get(s.index, 0.0) if self._corrupt else 0.0
         if fraction and self._rng.random() < fraction:
             pkt = pkt[:-2] + bytes([pkt[-2] ^ 0xFF, pkt[-1]])
             self.stats.corrupted_sent += 1
         t += s.get("Return_Delay_Time") * 2e-6 + len(pkt) * 10.0 / baud
-        self._out.append((t, pkt))
-        self._out.sort(key=lambda o: o[0])
+        bisect.insort(self._out, (t, pkt))
         self.stats.status_sent += 1
         return t
 
@@ -343,14 +380,14 @@ class EmulatedChain:
         """Act on one instruction packet that ended on the wire at t; return
         when the bus is free again."""
         listening = self._listening(t)
-        for s in listening:
-            s.advance(t)
         if p.id == BROADCAST_ID:
             targets = listening
         else:
             targets = [s for s in listening if s.get("ID") == p.id]
         if not targets:
             return t
+        for s in targets:
+            s.advance(t)
         if not p.crc_ok:
             self.stats.refused["crc"] += 1
             if p.id != BROADCAST_ID:
@@ -601,6 +638,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         threading.Thread(target=_commands, args=(chain, sys.stdin, stop), daemon=True).start()
         while not stop.wait(0.5):
             pass
+    # What the chain served, for a bench or a curious user: one JSON line on stderr.
+    print(json.dumps(chain.stats.as_dict()), file=sys.stderr, flush=True)
     return 0
 
 

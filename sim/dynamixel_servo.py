@@ -23,6 +23,7 @@ Goal PWM and the Bus Watchdog are stored and not modelled.
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 
 from palro_sim.dynamixel_protocol import Err
@@ -116,6 +117,16 @@ for _name, _it in TABLE.items():
     for _a in range(_it.address, _it.address + _it.size):
         BYTE_OWNER[_a] = _name
 
+# A struct per item (the hot path reads and writes items by name many times a packet).
+_FORMATS = {(1, False): "B", (2, False): "H", (4, False): "I", (1, True): "b", (2, True): "h", (4, True): "i"}
+_CODEC = {name: (struct.Struct("<" + _FORMATS[it.size, it.signed]), it.address, (1 << (8 * it.size)) - 1)
+          for name, it in TABLE.items()}
+# The items `refresh` computes, packed at once: they must be contiguous in the table.
+PRESENT_BLOCK = ("Realtime_Tick", "Moving", "Moving_Status", "Present_PWM", "Present_Current", "Present_Velocity",
+                 "Present_Position", "Velocity_Trajectory", "Position_Trajectory")
+_PRESENT = struct.Struct("<" + "".join(_FORMATS[TABLE[n].size, TABLE[n].signed] for n in PRESENT_BLOCK))
+assert all(TABLE[a].address + TABLE[a].size == TABLE[b].address for a, b in zip(PRESENT_BLOCK, PRESENT_BLOCK[1:]))
+
 # Hardware Error Status bits (address 70).
 HW_INPUT_VOLTAGE, HW_OVERHEATING, HW_ENCODER, HW_ELECTRICAL_SHOCK, HW_OVERLOAD = 0x01, 0x04, 0x08, 0x10, 0x20
 # Baud Rate (address 8) value -> bits per second.
@@ -149,6 +160,7 @@ class EmulatedServo:
 
     def __init__(self, spec: ServoSpec, t0: float, time_constant_s: float):
         self.spec = spec
+        self.index = 0  # its place in the chain: faults follow the servo, not its (writable) ID
         self.tau = time_constant_s
         self.t0 = self.t = t0
         self.mem = bytearray(TABLE_SIZE)
@@ -162,14 +174,14 @@ class EmulatedServo:
 
     # --- the table -------------------------------------------------------
     def get(self, name: str) -> int:
-        it = TABLE[name]
-        return int.from_bytes(self.mem[it.address:it.address + it.size], "little", signed=it.signed)
+        st, address, _ = _CODEC[name]
+        return st.unpack_from(self.mem, address)[0]
 
     def set(self, name: str, value: int):
-        it = TABLE[name]
-        if it.signed and value < 0:
-            value += 1 << (8 * it.size)
-        self.mem[it.address:it.address + it.size] = (value & ((1 << (8 * it.size)) - 1)).to_bytes(it.size, "little")
+        st, address, mask = _CODEC[name]
+        if st.format[-1].isupper():
+            value &= mask  # an unsigned item keeps the low bytes, as the wire does
+        st.pack_into(self.mem, address, value)
 
     def factory_reset(self, keep: tuple[str, ...], t: float):
         """Every item to its default, the spec's values over the factory ones."""
@@ -293,23 +305,24 @@ class EmulatedServo:
 
     def refresh(self):
         """Write the horn's state into the Present_* items."""
-        offset = self.get("Homing_Offset")
-        present = int(round(self.x)) + offset + self.slip
-        self.set("Present_Position", present)
-        self.set("Position_Trajectory", int(round(self.goal_x())) + offset)
+        get = self.get
+        offset = get("Homing_Offset")
+        goal_x = self.goal_x()
         vel_units = int(round(self.v / TICKS_PER_S_PER_UNIT))
-        self.set("Present_Velocity", vel_units)
-        self.set("Velocity_Trajectory", vel_units)
-        limit = self.get("Current_Limit")
-        if self.torque:
-            current = max(-limit, min(limit, int(round(CURRENT_PER_TICK * (self.goal_x() - self.x)))))
-        else:
-            current = 0
-        self.set("Present_Current", current)
-        self.set("Present_PWM", max(-885, min(885, current * 885 // max(limit, 1))))
-        moving = abs(vel_units) > self.get("Moving_Threshold")
-        self.set("Moving", int(moving))
-        in_position = abs(self.goal_x() - self.x) <= self.get("Moving_Threshold")
-        self.set("Moving_Status", int(in_position) | (int(moving) << 1))
-        self.set("Realtime_Tick", int((self.t - self.t0) * 1000) % 32768)
-        self.set("Registered_Instruction", int(self.registered is not None))
+        limit = get("Current_Limit")
+        current = max(-limit, min(limit, int(round(CURRENT_PER_TICK * (goal_x - self.x))))) if self.torque else 0
+        threshold = get("Moving_Threshold")
+        moving = abs(vel_units) > threshold
+        in_position = abs(goal_x - self.x) <= threshold
+        _PRESENT.pack_into(
+            self.mem, TABLE[PRESENT_BLOCK[0]].address,
+            int((self.t - self.t0) * 1000) % 32768,  # Realtime_Tick, ms
+            int(moving),
+            int(in_position) | (int(moving) << 1),  # Moving_Status: in position, profile ongoing
+            max(-885, min(885, current * 885 // max(limit, 1))),  # Present_PWM
+            current,
+            vel_units,
+            int(round(self.x)) + offset + self.slip,  # Present_Position
+            vel_units,  # Velocity_Trajectory: the lag has no separate profile
+            int(round(goal_x)) + offset)  # Position_Trajectory
+        self.mem[TABLE["Registered_Instruction"].address] = int(self.registered is not None)
