@@ -145,3 +145,11 @@ def status(
         with Live(snapshot(0.5), console=console, refresh_per_second=4) as live:
             while True:
                 live.update(snapshot(0.5))
+
+
+# Servo-bus commands (palro_cli.hardware_cmds): scan and calibrate open the port, estop goes through the bus.
+from palro_cli import hardware_cmds  # noqa: E402  (after robot_app exists)
+
+robot_app.command("scan")(hardware_cmds.scan)
+robot_app.command("calibrate")(hardware_cmds.calibrate)
+robot_app.command("estop")(hardware_cmds.estop)

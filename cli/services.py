@@ -39,6 +39,10 @@ def sim(
                                          "is the emulator, skeleton numpy-only ideal servos; any installed "
                                          "package adds its robot under the palro.backends entry point)")
                        ] = "pybullet",
+    backend_option: Annotated[Optional[list[str]], typer.Option(
+        "--backend-option", "-O", help="KEY=VALUE for the backend (repeatable), e.g. port=/dev/ttyUSB0, baud=2000000, "
+        "joint-map=FILE for dynamixel (docs/hardware.md) [env PALRO_BACKEND_OPTIONS, comma separated]",
+        envvar="PALRO_BACKEND_OPTIONS")] = None,
     bus: busmod.BusConfig,
 ) -> None:
     """Run the PyBullet emulator of the 20-joint humanoid (or another backend) on the bus."""
@@ -58,7 +62,21 @@ def sim(
     )
     # The backend checks the names against its own joints (a robot need not be a PALRO).
     joints = [j.strip() for j in teach_joints.split(",") if j.strip()] or None
-    sim_service.run(bus, sim_service.SimConfig(physics_hz, fixed_base, gui, node, joints, backend), stop)
+    settings = _backend_settings(backend_option or [])
+    sim_service.run(bus, sim_service.SimConfig(physics_hz, fixed_base, gui, node, joints, backend, settings), stop)
+
+
+def _backend_settings(items: list[str]) -> dict[str, str]:
+    """`--backend-option` KEY=VALUE items (an env value may hold several, comma separated)."""
+    from palro_svc.errors import BadRequest
+
+    out: dict[str, str] = {}
+    for item in (part for raw in items for part in raw.split(",") if part.strip()):
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise BadRequest(f"--backend-option expects KEY=VALUE, got {item!r}")
+        out[key.strip()] = value.strip()
+    return out
 
 
 @bus_command

@@ -67,7 +67,7 @@ def test_an_installed_backend_is_registered_and_an_unknown_one_is_refused_naming
     assert {"pybullet", "skeleton", "toy"} <= set(backends_seen_by_a_new_process())
     r = subprocess.run(PALRO + ["sim", "--help"], capture_output=True, text=True, timeout=60, cwd=ROOT,
                        env={**os.environ, "COLUMNS": "200"})
-    assert r.returncode == 0 and "the robot backend: pybullet, skeleton, toy" in r.stdout, r.stdout
+    assert r.returncode == 0 and "the robot backend: dynamixel, pybullet, skeleton, toy" in r.stdout, r.stdout
     r = subprocess.run(PALRO + ["sim", "--backend", "no-such-robot"], capture_output=True, text=True,
                        timeout=60, cwd=ROOT)
     assert r.returncode == 1

@@ -71,6 +71,11 @@ class RobotKeys:
         return f"{self.prefix}/render"
 
     @property
+    def estop(self) -> str:
+        """Emergency stop: every servo's torque off, latched until mode/set."""
+        return f"{self.prefix}/estop"
+
+    @property
     def teach_guide(self) -> str:
         """Emulator only: the virtual demonstrator's hand in teach mode."""
         return f"{self.prefix}/teach/guide"

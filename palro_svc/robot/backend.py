@@ -12,6 +12,8 @@ Everything an adapter must or may provide is declared here:
 - optional methods, whose default raises `Unsupported`: `render_png`,
   `set_guide`; and `close`, whose default does nothing. The node asks
   `supports(name)` before offering an optional capability on the bus.
+- optional methods with a working default: `faults` (none), `estop`
+  (compliant, as in teach), `clear_faults` (nothing).
 
 `palro sim --backend NAME` finds backends by name in the `palro.backends`
 entry point group (`palro_svc.robot.registry`): each names a callable that
@@ -20,8 +22,12 @@ takes the `BackendOptions` below and returns a `RobotBackend`.
 
 from __future__ import annotations
 
+import os
+import typing
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Mapping
 
 import numpy as np
 
@@ -52,6 +58,62 @@ class BackendOptions:
     gui: bool = False
     # Joints made compliant in teach mode (None: the backend's default).
     teach_joints: tuple[str, ...] | None = None
+    # The backend's own settings, KEY -> text (`palro sim --backend-option
+    # KEY=VALUE`): a serial port, a baud rate, a map file. Each backend reads
+    # them with `typed_settings`, which refuses an unknown key or a bad value.
+    settings: Mapping[str, str] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class ServoFault:
+    """Why one servo is not doing what it is told (`RobotBackend.faults`)."""
+
+    joint: str        # the palro joint it drives
+    servo: int        # its id on the bus
+    # no_answer, crc, hardware_error, out_of_limit, port (see proto/README.md, RobotStatus)
+    kind: str
+    message: str      # one line for a person: "servo 5 (r_elbow): overload"
+    since_ns: int     # wall clock when it began
+
+
+def typed_settings(cls, settings: Mapping[str, str], env_prefix: str = ""):
+    """An instance of the dataclass `cls` from text settings: each field is
+    KEY (its name, `_` or `-`) from `settings`, else the environment variable
+    `env_prefix + NAME` (upper case), else its default; converted to the
+    field's type (str, int, float, bool, Path). ValueError in one line on an
+    unknown key or a value that does not convert."""
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in fields(cls)}
+    given = {k.strip().replace("-", "_"): v for k, v in settings.items()}
+    unknown = sorted(set(given) - names)
+    if unknown:
+        raise ValueError(f"unknown option {unknown[0]!r} (use {', '.join(sorted(n.replace('_', '-') for n in names))})")
+    values = {}
+    for f in fields(cls):
+        text = given.get(f.name)
+        if text is None and env_prefix:
+            text = os.environ.get(env_prefix + f.name.upper())
+        if text is None:
+            continue
+        kind = hints[f.name]
+        kind = next((a for a in typing.get_args(kind) if a is not type(None)), kind)  # Optional[X] -> X
+        key = f.name.replace("_", "-")
+        try:
+            if kind is bool:
+                if text.lower() not in ("1", "0", "true", "false", "yes", "no"):
+                    raise ValueError
+                values[f.name] = text.lower() in ("1", "true", "yes")
+            elif kind is int:
+                values[f.name] = int(text, 0)
+            elif kind is float:
+                values[f.name] = float(text)
+            elif kind is Path:
+                values[f.name] = Path(text)
+            else:
+                values[f.name] = str(text)
+        except ValueError:
+            raise ValueError(f"option {key}={text!r} is not a{'n' if kind is int else ''} {kind.__name__}") from None
+    return cls(**values)
 
 
 class RenderUnsupported(Unsupported):
@@ -112,6 +174,26 @@ class RobotBackend(ABC):
 
     def close(self) -> None:
         """Release the robot (servos off or holding, connections closed)."""
+
+    def faults(self) -> list[ServoFault]:
+        """The servos that are not doing what they are told, now (empty: all
+        well). The node holds the pose while any is listed and publishes them
+        in RobotStatus. Called every control step: return a kept list, never
+        ask the bus here. Default: a robot that knows of no faults."""
+        return []
+
+    def estop(self) -> None:
+        """Emergency stop: torque off on every servo at once (`palro robot
+        estop`). The node calls it ahead of any other work and latches it
+        until the operator sets a mode, which calls `set_compliant(False)`
+        (and `set_compliant(True)` again for teach) to undo it. Default:
+        `set_compliant(True)`, the robot's teach compliance (every joint of
+        the skeleton; the emulator's teach joints)."""
+        self.set_compliant(True)
+
+    def clear_faults(self) -> None:
+        """The operator set a mode: recover the faults that need a person
+        (a servo that shut itself down: reboot it). Default: nothing."""
 
     def supports(self, name: str) -> bool:
         """Whether an optional method of OPTIONAL is implemented by this backend."""

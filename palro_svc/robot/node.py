@@ -104,6 +104,10 @@ class RobotNode:
         self.last_target_t = -1e9
         self.last_source = ""
         self.holding = False
+        # Issue 26: estop latched until mode/set; the backend's faults as last seen.
+        self.estopped = False
+        self._faults: list = []
+        self.faults_total, self.last_fault = 0, ""
         self._latency_us: deque[float] = deque(maxlen=2000)
         # Rule 5: source -> [stamp_ns, seq, robot time of the first and of
         # the last stale target since] of its newest applied target.
@@ -192,8 +196,43 @@ class RobotNode:
         pose, _ = self.filter.clamp(pose)
         self._work.put((lambda: self.backend.set_guide(pose), Future()))
 
+    # -- estop and faults (issue 26) ------------------------------------------
+    def _handle_estop(self, _req) -> robot_pb2.RobotStatus:
+        """On zenoh's thread, ahead of the control loop's queue: torque off
+        now, latched until the operator sets a mode."""
+        with self._lock:
+            self.backend.estop()
+            self.estopped = True
+        log.warning("estop: every servo's torque off, until a mode is set")
+        return self.status()
+
+    def _release(self) -> None:
+        """mode/set: recover the faults that need a person; end an estop where the limbs are now."""
+        self.backend.clear_faults()
+        if self.estopped:
+            self.estopped = False
+            self.filter.reset(self.backend.read().position)
+            self.backend.set_compliant(False)
+            if self.mode == robot_pb2.MODE_TEACH:
+                self.backend.set_compliant(True)
+            log.info("estop released: the servos hold where they are")
+
+    def _watch_faults(self) -> bool:
+        """True while a servo is faulted. Each change of the faults holds the
+        pose measured then, so neither a fault nor its recovery makes a jump."""
+        faults = self.backend.faults()
+        if faults is not self._faults and faults != self._faults:
+            new = [f for f in faults if (f.servo, f.kind) not in {(g.servo, g.kind) for g in self._faults}]
+            if new:
+                self.faults_total += len(new)
+                self.last_fault = new[-1].message
+            self._faults = faults
+            self.filter.reset(self.backend.read().position)
+        return bool(faults)
+
     # -- modes -------------------------------------------------------------
     def _set_mode(self, mode: int) -> robot_pb2.ModeReply:
+        self._release()
         previous = self.mode
         if mode == previous:
             return robot_pb2.ModeReply(mode=mode, previous=previous)
@@ -275,8 +314,11 @@ class RobotNode:
 
     def _control(self, budget: float) -> None:
         """Move the command by at most `budget` seconds of velocity limit."""
-        if self.mode == robot_pb2.MODE_TEACH:
+        faulted = self._watch_faults()
+        if self.mode == robot_pb2.MODE_TEACH or self.estopped:
             return
+        if faulted:
+            self.filter.hold()  # the servos that answer hold; targets move nothing
         if self.mode == robot_pb2.MODE_FOLLOW and not self.holding:
             if self.t - self.last_target_t > self.config.watchdog_s:
                 self.filter.hold()
@@ -361,6 +403,9 @@ class RobotNode:
             last_target_source=self.last_source,
             target_latency_p50_us=lat[len(lat) // 2] if lat else 0.0,
             target_latency_p99_us=lat[min(len(lat) - 1, int(len(lat) * 0.99))] if lat else 0.0,
+            faults=[robot_pb2.ServoFault(joint=f.joint, servo=f.servo, kind=f.kind, message=f.message,
+                                         since_ns=f.since_ns) for f in self._faults],
+            estopped=self.estopped, faults_total=self.faults_total, last_fault=self.last_fault,
         )
 
     # -- main loop ---------------------------------------------------------
@@ -379,6 +424,7 @@ class RobotNode:
         ctx.serve(k.mode_get, None, self._handle_mode_get)
         ctx.serve(k.mode_set, robot_pb2.ModeRequest, self._handle_mode_set)
         ctx.serve(k.render, robot_pb2.RenderRequest, self._handle_render, worker=True)
+        ctx.serve(k.estop, None, self._handle_estop)  # any payload: an estop is never refused
         if self.backend.supports("set_guide"):
             ctx.subscribe(k.teach_guide, robot_pb2.JointTarget, self._on_guide)
         return lambda stop: self._loop(pub_state, pub_status, stop)

@@ -30,6 +30,8 @@ class SimConfig:
     # else the head and arms, so the free-standing robot keeps standing).
     teach_joints: list[str] | None = None
     backend: str = "pybullet"
+    # The backend's own settings (`--backend-option KEY=VALUE`): a port, a map file.
+    backend_settings: dict[str, str] | None = None
 
     def __post_init__(self):
         if self.node is None:
@@ -41,7 +43,8 @@ class SimConfig:
     def options(self, robot_id: str) -> BackendOptions:
         teach = None if self.teach_joints is None else tuple(self.teach_joints)
         return BackendOptions(robot_id=robot_id, backend=self.backend, rate_hz=self.physics_hz,
-                              fixed_base=self.fixed_base, gui=self.gui, teach_joints=teach)
+                              fixed_base=self.fixed_base, gui=self.gui, teach_joints=teach,
+                              settings=dict(self.backend_settings or {}))
 
 
 def run(bus_config: bus.BusConfig, config: SimConfig, stop: threading.Event) -> None:

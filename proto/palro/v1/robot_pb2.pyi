@@ -89,7 +89,7 @@ class ModeReply(_message.Message):
     def __init__(self, mode: _Optional[_Union[Mode, str]] = ..., previous: _Optional[_Union[Mode, str]] = ...) -> None: ...
 
 class RobotStatus(_message.Message):
-    __slots__ = ("stamp_ns", "mode", "torso_tilt", "upright", "targets_accepted", "targets_rejected", "targets_clamped", "watchdog_holding", "last_rejection", "sim_time", "realtime_factor", "last_target_source", "target_latency_p50_us", "target_latency_p99_us")
+    __slots__ = ("stamp_ns", "mode", "torso_tilt", "upright", "targets_accepted", "targets_rejected", "targets_clamped", "watchdog_holding", "last_rejection", "sim_time", "realtime_factor", "last_target_source", "target_latency_p50_us", "target_latency_p99_us", "faults", "estopped", "faults_total", "last_fault")
     STAMP_NS_FIELD_NUMBER: _ClassVar[int]
     MODE_FIELD_NUMBER: _ClassVar[int]
     TORSO_TILT_FIELD_NUMBER: _ClassVar[int]
@@ -104,6 +104,10 @@ class RobotStatus(_message.Message):
     LAST_TARGET_SOURCE_FIELD_NUMBER: _ClassVar[int]
     TARGET_LATENCY_P50_US_FIELD_NUMBER: _ClassVar[int]
     TARGET_LATENCY_P99_US_FIELD_NUMBER: _ClassVar[int]
+    FAULTS_FIELD_NUMBER: _ClassVar[int]
+    ESTOPPED_FIELD_NUMBER: _ClassVar[int]
+    FAULTS_TOTAL_FIELD_NUMBER: _ClassVar[int]
+    LAST_FAULT_FIELD_NUMBER: _ClassVar[int]
     stamp_ns: int
     mode: Mode
     torso_tilt: float
@@ -118,7 +122,25 @@ class RobotStatus(_message.Message):
     last_target_source: str
     target_latency_p50_us: float
     target_latency_p99_us: float
-    def __init__(self, stamp_ns: _Optional[int] = ..., mode: _Optional[_Union[Mode, str]] = ..., torso_tilt: _Optional[float] = ..., upright: _Optional[bool] = ..., targets_accepted: _Optional[int] = ..., targets_rejected: _Optional[int] = ..., targets_clamped: _Optional[int] = ..., watchdog_holding: _Optional[bool] = ..., last_rejection: _Optional[str] = ..., sim_time: _Optional[float] = ..., realtime_factor: _Optional[float] = ..., last_target_source: _Optional[str] = ..., target_latency_p50_us: _Optional[float] = ..., target_latency_p99_us: _Optional[float] = ...) -> None: ...
+    faults: _containers.RepeatedCompositeFieldContainer[ServoFault]
+    estopped: bool
+    faults_total: int
+    last_fault: str
+    def __init__(self, stamp_ns: _Optional[int] = ..., mode: _Optional[_Union[Mode, str]] = ..., torso_tilt: _Optional[float] = ..., upright: _Optional[bool] = ..., targets_accepted: _Optional[int] = ..., targets_rejected: _Optional[int] = ..., targets_clamped: _Optional[int] = ..., watchdog_holding: _Optional[bool] = ..., last_rejection: _Optional[str] = ..., sim_time: _Optional[float] = ..., realtime_factor: _Optional[float] = ..., last_target_source: _Optional[str] = ..., target_latency_p50_us: _Optional[float] = ..., target_latency_p99_us: _Optional[float] = ..., faults: _Optional[_Iterable[_Union[ServoFault, _Mapping]]] = ..., estopped: _Optional[bool] = ..., faults_total: _Optional[int] = ..., last_fault: _Optional[str] = ...) -> None: ...
+
+class ServoFault(_message.Message):
+    __slots__ = ("joint", "servo", "kind", "message", "since_ns")
+    JOINT_FIELD_NUMBER: _ClassVar[int]
+    SERVO_FIELD_NUMBER: _ClassVar[int]
+    KIND_FIELD_NUMBER: _ClassVar[int]
+    MESSAGE_FIELD_NUMBER: _ClassVar[int]
+    SINCE_NS_FIELD_NUMBER: _ClassVar[int]
+    joint: str
+    servo: int
+    kind: str
+    message: str
+    since_ns: int
+    def __init__(self, joint: _Optional[str] = ..., servo: _Optional[int] = ..., kind: _Optional[str] = ..., message: _Optional[str] = ..., since_ns: _Optional[int] = ...) -> None: ...
 
 class RenderRequest(_message.Message):
     __slots__ = ("width", "height", "yaw", "pitch", "distance")
