@@ -16,9 +16,11 @@ from palro_svc.lifecycle import install_stop_signals, setup_logging
 @bus_command
 def router(*, bus: busmod.BusConfig) -> None:
     """Run a zenoh router (default: listen on tcp/127.0.0.1:7447)."""
+    from palro_svc import realtime
     from palro_svc.bus import router as router_svc
 
     setup_logging("router")
+    realtime.apply_env()  # a launcher's priority (docs/realtime.md), before the router's threads start
     router_svc.run(bus, install_stop_signals())
 
 
@@ -39,6 +41,11 @@ def sim(
                                          "is the emulator, skeleton numpy-only ideal servos; any installed "
                                          "package adds its robot under the palro.backends entry point)")
                        ] = "pybullet",
+    rt_priority: Annotated[int, typer.Option(help="real-time priority (SCHED_FIFO 1..99) asked for the control "
+                                             "loop; 0: none. Refused (no CAP_SYS_NICE), it says so and asks "
+                                             "for nice -10 (docs/realtime.md)")] = 20,
+    cpus: Annotated[str, typer.Option(help="pin the robot to these CPUs, e.g. 1 or 0-1 (default: any)",
+                                      envvar="PALRO_CPUS")] = "",
     backend_option: Annotated[Optional[list[str]], typer.Option(
         "--backend-option", "-O", help="KEY=VALUE for the backend (repeatable), e.g. port=/dev/ttyUSB0, baud=2000000, "
         "joint-map=FILE for dynamixel (docs/hardware.md) [env PALRO_BACKEND_OPTIONS, comma separated]",
@@ -54,11 +61,14 @@ def sim(
         raise BadRequest(f"unknown mode {initial_mode!r}: use hold, follow or teach")
     if speed < 0 or physics_hz <= 0 or state_hz <= 0 or watchdog <= 0:
         raise BadRequest("speed must be >= 0 and the rates and watchdog > 0")
+    if not 0 <= rt_priority <= 98:
+        raise BadRequest(f"--rt-priority {rt_priority}: 0 (none) or 1..98 (the loop takes one above)")
     setup_logging("sim")
     stop = install_stop_signals()
     node = robot_node.NodeConfig(
         state_rate_hz=state_hz, speed=speed, watchdog_s=watchdog,
         initial_mode=initial_mode, duration_s=duration, service="sim",
+        rt_priority=rt_priority, cpus=cpus,
     )
     # The backend checks the names against its own joints (a robot need not be a PALRO).
     joints = [j.strip() for j in teach_joints.split(",") if j.strip()] or None

@@ -43,12 +43,26 @@ class RenderProcess:
         self._proc = None
 
     def _start(self):
+        import os
         import subprocess
 
-        self._proc = subprocess.Popen(
-            [sys.executable, "-m", "palro_sim.render_worker"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-            stderr=subprocess.DEVNULL,
-        )
+        # The emulator's threads may run at a real-time priority, which a
+        # child inherits: the worker is started with the normal policy (the
+        # calling thread drops to it for the spawn, then takes its own back)
+        # and makes itself nicer first thing (render_worker.main), so a
+        # render never competes with the control loop on equal terms.
+        policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+        demoted = policy != os.SCHED_OTHER
+        if demoted:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        try:
+            self._proc = subprocess.Popen(
+                [sys.executable, "-m", "palro_sim.render_worker"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                stderr=subprocess.DEVNULL,
+            )
+        finally:
+            if demoted:
+                os.sched_setscheduler(0, policy, param)
         write_frame(self._proc.stdin, self._setup)
 
     def render(self, q, base, orn, camera: Camera) -> bytes:

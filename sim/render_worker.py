@@ -27,6 +27,10 @@ from palro_svc.robot.camera import Camera
 
 
 def main() -> int:
+    from palro_svc.realtime import BACKGROUND_NICE, lower_priority
+
+    # Work that can wait: the robot's control loop and its clients first.
+    lower_priority(BACKGROUND_NICE)
     import pybullet as p
     from PIL import Image
 

@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from palro.v1 import common_pb2, coordinator_pb2, generator_pb2, trainer_pb2
-from palro_svc import bus
+from palro_svc import bus, realtime
 from palro_svc.coordinator.qlearning import QTable, StateDesign, TrialStepper, greedy_sequence
 from palro_svc.coordinator.table_store import TableStore, TaskParams, TaskRecord, check_task_name
 from palro_svc.errors import BadRequest, Busy, BusError, Conflict, PalroError
@@ -540,4 +540,6 @@ def setup(ctx: bus.ServiceContext, config: CoordinatorConfig) -> None:
 
 
 def run(bus_config: bus.BusConfig, config: CoordinatorConfig, stop: threading.Event) -> None:
+    # Torch's pools capped (and a launcher's priority) before any thread starts: docs/realtime.md.
+    realtime.apply_env(torch_threads=True)
     bus.run_service("coordinator", bus_config, lambda ctx: setup(ctx, config), stop)

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from palro.v1 import generator_pb2
-from palro_svc import bus
+from palro_svc import bus, realtime
 from palro_svc.robot import motion
 from palro_svc.errors import BadRequest, BusError, PalroError
 from palro_svc.trainer.models import LoadedModel, ModelCache, teacher_signal
@@ -387,4 +387,6 @@ def setup(ctx: bus.ServiceContext, config: GeneratorConfig) -> bus.service.Body:
 
 
 def run(bus_config: bus.BusConfig, config: GeneratorConfig, stop: threading.Event) -> None:
+    # Torch's pools capped (and a launcher's priority) before any thread starts: docs/realtime.md.
+    realtime.apply_env(torch_threads=True)
     bus.run_service("generator", bus_config, lambda ctx: setup(ctx, config), stop)

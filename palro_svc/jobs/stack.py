@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 from typing import Sequence
 
-from palro_svc import bus
+from palro_svc import bus, realtime
 from palro_svc.errors import BusError
 from palro_svc.lifecycle import PARENT_ENV
 
@@ -151,8 +151,12 @@ class LocalStack:
             self.endpoint = ",".join(bus_config.connect)
 
     def start(self, *args: str, name: str | None = None, extra_env: dict | None = None) -> subprocess.Popen:
+        """`palro ARGS` in this stack, at the priority its service runs at
+        (palro_svc.realtime.STACK_NICE: the trainer and the view nicer, so
+        the robot, which asks for a real-time policy itself, keeps its
+        timing; docs/realtime.md)."""
         name = name or args[0]
-        env = dict(self.env, **(extra_env or {}))
+        env = dict(self.env, **realtime.stack_env(args[0]), **(extra_env or {}))
         if self.secure_dir is not None and args[0] != "router":
             env["PALRO_ZENOH_CONFIG"] = str(self._role_config(args))
         proc = spawn(list(args), env, self.log_dir / f"{name}.log")

@@ -15,11 +15,22 @@ Everything that touches the backend holds one lock. A target is applied on
 zenoh's thread the moment it arrives (the target-to-motor latency is then
 the bus's, not a control period); every other request is handed over to the
 control loop.
+
+Timing (docs/realtime.md): nothing but stepping, applying and publishing
+states runs on the control loop's thread. The description and the mode are
+answered from replies built beforehand, the status is published by a thread
+of its own, renders are drawn in another process. The node asks for a
+real-time policy before its session opens, so its zenoh threads inherit it
+(`palro_svc.realtime`), the loop one level above them; each deadline the loop
+wakes up for is timed on the robot's monotonic clock, and one missed by more
+than `overrun_s` is an overrun, reported in the status.
 """
 
 from __future__ import annotations
 
 import logging
+import math
+import os
 import queue
 import sys
 import threading
@@ -31,7 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from palro.v1 import common_pb2, robot_pb2
-from palro_svc import bus
+from palro_svc import bus, realtime
 from palro_svc.robot.backend import RobotBackend
 from palro_svc.errors import BadRequest, Busy
 from palro_svc.bus.keys import RobotKeys
@@ -58,6 +69,9 @@ MAX_SOURCES = 256
 # start only after a pause as long as the last render took (capped).
 MAX_RENDER = (1920, 1080)
 RENDER_PAUSE_MAX_S = 0.5
+# The control loop's wake-ups whose lateness the status summarises (p99 and
+# worst): 340 per second at 240 Hz physics and 100 Hz states, so ~3 s.
+LATE_WINDOW = 1000
 
 
 @dataclass
@@ -76,6 +90,17 @@ class NodeConfig:
     initial_mode: str = "hold"
     # Stop after this much robot time (0: run until stopped); for benchmarks.
     duration_s: float = 0.0
+    # Real-time priority (SCHED_FIFO, 1..99) asked for the node's threads, the
+    # control loop one above (0: ask for none). Refused, the node says so and
+    # asks for `fallback_nice` instead. Never asked for unpaced (speed 0): a
+    # loop that never sleeps must not hold a core at real-time priority.
+    rt_priority: int = realtime.ROBOT_RT_PRIORITY
+    fallback_nice: int = realtime.ROBOT_FALLBACK_NICE
+    # CPUs to pin the node to ("1", "0-1"; empty: wherever the OS likes).
+    cpus: str = ""
+    # A deadline of the loop (a physics step or a state) woken up for later
+    # than this is an overrun (RobotStatus.loop_overruns), s.
+    overrun_s: float = 0.002
 
 
 class RobotNode:
@@ -114,6 +139,18 @@ class RobotNode:
         self._order: dict[str, list] = {}
         self._render_lock = threading.Lock()
         self._render_free_at = 0.0
+        # Built once: a description query costs the loop's GIL nothing but
+        # the serialisation (it was rebuilt per query: bench/results/load.md).
+        self._description = self._build_description()
+        # The loop's timing, on the robot's monotonic clock: overruns since
+        # start and the lateness of the last LATE_WINDOW wake-ups, µs.
+        self.overruns = 0
+        self._late_us: deque[float] = deque(maxlen=LATE_WINDOW)
+        # Times follow went to hold because targets stopped (not counting
+        # the hold on entering follow).
+        self.watchdog_holds = 0
+        self._followed = False  # a target was accepted since follow was entered
+        self.scheduling = "not asked"
         self._wall0 = 0.0
         self._state_seq = 0
         self._last_measured = None
@@ -144,11 +181,14 @@ class RobotNode:
                 fut.set_exception(exc)
 
     # -- queryables --------------------------------------------------------
-    def _handle_description(self, _req) -> robot_pb2.RobotDescription:
+    def _build_description(self) -> robot_pb2.RobotDescription:
         desc = self.backend.model.to_description()
         desc.robot_id = self.keys.robot
         desc.state_rate_hz = self.config.state_rate_hz
         return desc
+
+    def _handle_description(self, _req) -> robot_pb2.RobotDescription:
+        return self._description
 
     def _handle_mode_get(self, _req) -> robot_pb2.ModeReply:
         return robot_pb2.ModeReply(mode=self.mode, previous=self.mode)
@@ -170,6 +210,11 @@ class RobotNode:
         yaw = req.yaw if req.HasField("yaw") else 30.0
         pitch = req.pitch if req.HasField("pitch") else -15.0
         dist = req.distance or 1.0
+        # The contract: a value out of range is bad_request, never internal.
+        if not (math.isfinite(yaw) and math.isfinite(pitch)):
+            raise BadRequest(f"render yaw {yaw} and pitch {pitch}: both must be finite degrees")
+        if not (math.isfinite(dist) and dist > 0):
+            raise BadRequest(f"render distance {dist}: a positive length in m")
         if not self.backend.supports("render_png"):
             self.backend.render_png(w, h, yaw, pitch, dist)  # raises Unsupported: "this robot has no renderer"
         if not self._render_lock.acquire(blocking=False):
@@ -244,6 +289,7 @@ class RobotNode:
             self.backend.set_compliant(True)
         self.filter.hold()
         self.holding = mode == robot_pb2.MODE_FOLLOW
+        self._followed = False
         if mode == robot_pb2.MODE_FOLLOW:
             self._latency_us.clear()  # the statistics describe this follow session's targets
         self.mode = mode
@@ -266,6 +312,7 @@ class RobotNode:
         self.last_target_t = self.t
         self.last_source = msg.source
         self.holding = False
+        self._followed = True
         if msg.stamp_ns:
             age_s = (now_ns - msg.stamp_ns) / 1e9
             if 0.0 <= age_s < MAX_LATENCY_S:
@@ -323,6 +370,8 @@ class RobotNode:
             if self.t - self.last_target_t > self.config.watchdog_s:
                 self.filter.hold()
                 self.holding = True
+                if self._followed:
+                    self.watchdog_holds += 1
                 log.info("no target for %.2fs: holding the pose", self.config.watchdog_s)
         self.backend.command(self.filter.step(budget))
 
@@ -356,13 +405,18 @@ class RobotNode:
             self._spent += used
 
     def _wait_until(self, robot_t: float, stop: threading.Event) -> None:
-        """Sleep until the wall time of `robot_t` (sub-millisecond)."""
+        """Sleep until the wall time of `robot_t` (sub-millisecond); then
+        time how late the loop woke up (an overrun past `overrun_s`)."""
         if self.config.speed == 0:
             return
         deadline = self._wall_of(robot_t)
         while not stop.is_set():
             left = deadline - time.monotonic()
             if left <= 0:
+                late = -left
+                self._late_us.append(late * 1e6)
+                if late > self.config.overrun_s:
+                    self.overruns += 1
                 return
             # Sleep coarse, then in short naps for the last 2 ms.
             time.sleep(left - 0.0005 if left > 0.002 else min(left, 0.0002))
@@ -387,7 +441,11 @@ class RobotNode:
         m = self._last_measured
         tilt = float(m.torso_tilt) if m is not None else float("nan")
         upright = bool(np.isfinite(tilt) and tilt < self.backend.upright_threshold) if m else False
-        lat = sorted(self._latency_us)
+        # Copied under the lock (zenoh's thread appends to it), sorted outside.
+        with self._lock:
+            lat = list(self._latency_us)
+        lat.sort()
+        late = sorted(self._late_us.copy())  # one C call under the GIL: no mutation mid-copy
         return robot_pb2.RobotStatus(
             stamp_ns=time.time_ns(),
             mode=self.mode,
@@ -403,6 +461,11 @@ class RobotNode:
             last_target_source=self.last_source,
             target_latency_p50_us=lat[len(lat) // 2] if lat else 0.0,
             target_latency_p99_us=lat[min(len(lat) - 1, int(len(lat) * 0.99))] if lat else 0.0,
+            loop_overruns=self.overruns,
+            loop_late_p99_us=late[min(len(late) - 1, int(len(late) * 0.99))] if late else 0.0,
+            loop_late_max_us=late[-1] if late else 0.0,
+            watchdog_holds=self.watchdog_holds,
+            scheduling=self.scheduling,
             faults=[robot_pb2.ServoFault(joint=f.joint, servo=f.servo, kind=f.kind, message=f.message,
                                          since_ns=f.since_ns) for f in self._faults],
             estopped=self.estopped, faults_total=self.faults_total, last_fault=self.last_fault,
@@ -427,10 +490,33 @@ class RobotNode:
         ctx.serve(k.estop, None, self._handle_estop)  # any payload: an estop is never refused
         if self.backend.supports("set_guide"):
             ctx.subscribe(k.teach_guide, robot_pb2.JointTarget, self._on_guide)
-        return lambda stop: self._loop(pub_state, pub_status, stop)
+        # The status off the loop's path: building it sorts 3000 numbers.
+        ctx.thread(self._publish_status, pub_status, ctx.stop, name="robot status")
+        return lambda stop: self._loop(pub_state, stop)
 
-    def _loop(self, pub_state, pub_status, stop: threading.Event) -> None:
+    def _publish_status(self, pub_status, stop: threading.Event) -> None:
+        """Every 1/status_rate_hz s of wall time, once the loop runs."""
+        period = 1.0 / self.config.status_rate_hz
+        rtf_wall, rtf_t = time.monotonic(), 0.0
+        while not stop.wait(period):
+            if not self._running:
+                continue
+            now, t = time.monotonic(), self.t
+            if now > rtf_wall:
+                self._rtf = (t - rtf_t) / (now - rtf_wall)
+            rtf_wall, rtf_t = now, t
+            pub_status.put(self.status())
+
+    def _loop(self, pub_state, stop: threading.Event) -> None:
         k = self.keys
+        if self.config.speed > 0 and os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR):
+            # One level above the node's other threads (zenoh's, the status'):
+            # a deadline preempts a query being answered.
+            try:
+                os.sched_setparam(0, os.sched_param(os.sched_getparam(0).sched_priority + 1))
+                self.scheduling = f"{realtime.current()} (the loop; the node's other threads one below)"
+            except OSError as exc:
+                log.warning("the control loop stays at its threads' priority: %s", exc)
         with self._lock:
             start = self.backend.read()
             self.filter.reset(start.position)
@@ -439,10 +525,8 @@ class RobotNode:
             self._wall0 = time.monotonic()
             self._running = True
         state_period = 1.0 / self.config.state_rate_hz
-        status_every = max(1, round(self.config.state_rate_hz / self.config.status_rate_hz))
         next_pub = 0.0
         n_pub = 0
-        rtf_wall, rtf_t = self._wall0, 0.0
         log.info(
             "robot %s up: %d joints, state %.0f Hz, step %.2f ms, speed %s",
             k.robot, self.n, self.config.state_rate_hz, self.dt * 1e3, self.config.speed or "unpaced",
@@ -461,12 +545,6 @@ class RobotNode:
                         self._publish_state(pub_state)
                         n_pub += 1
                         next_pub = n_pub * state_period
-                        if n_pub % status_every == 0:
-                            now = time.monotonic()
-                            if now > rtf_wall:
-                                self._rtf = (self.t - rtf_t) / (now - rtf_wall)
-                            rtf_wall, rtf_t = now, self.t
-                            pub_status.put(self.status())
                     continue
                 self._wait_until(next_step, stop)
                 with self._lock:
@@ -486,4 +564,12 @@ class RobotNode:
 def run(backend: RobotBackend, bus_config: bus.BusConfig, config: NodeConfig, stop: threading.Event) -> None:
     """Serve `backend` on the bus until `stop` is set (or `duration_s` passes)."""
     node = RobotNode(backend, RobotKeys(bus_config.robot), config)
+    # Before the session opens: zenoh's threads, started with it, inherit
+    # the policy and the cores of the thread that opens it (this one).
+    if config.cpus:
+        realtime.pin(realtime.parse_cpus(config.cpus))
+    if config.speed > 0:
+        node.scheduling = str(realtime.request_realtime(config.rt_priority, config.fallback_nice))
+    else:
+        node.scheduling = f"{realtime.current()} (unpaced: no real-time policy asked)"
     bus.run_service(config.service, bus_config, node.declare, stop)

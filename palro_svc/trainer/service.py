@@ -34,7 +34,7 @@ import numpy as np
 import torch
 
 from palro.v1 import common_pb2, recorder_pb2, robot_pb2, trainer_pb2
-from palro_svc import bus
+from palro_svc import bus, realtime
 from palro_svc.bus.keys import DEFAULT_ROBOT
 from palro_svc.recorder.client import TakesClient
 from palro_svc.errors import BadRequest, Busy, BusError, NotFound, PalroError
@@ -560,4 +560,7 @@ def setup(ctx: bus.ServiceContext, config: TrainerConfig):
 
 
 def run(bus_config: bus.BusConfig, config: TrainerConfig, stop: threading.Event) -> None:
+    # Torch's pools capped and the launcher's nicer priority taken before
+    # any thread starts, so a job never holds every core: docs/realtime.md.
+    realtime.apply_env(torch_threads=True)
     bus.run_service("trainer", bus_config, lambda ctx: setup(ctx, config), stop)

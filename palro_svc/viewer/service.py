@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import Callable
 
 from palro.v1 import coordinator_pb2, generator_pb2, recorder_pb2, robot_pb2, voice_pb2
-from palro_svc import bus
+from palro_svc import bus, realtime
 from palro_svc.bus.keys import RobotKeys
 from palro_svc.errors import BadRequest, BusError, PalroError
 from palro_svc.robot.client import RobotClient
@@ -350,6 +350,8 @@ def run(bus_config: bus.BusConfig, config: ViewerConfig, stop: threading.Event,
         on_url: Callable[[str, str], None] | None = None) -> None:
     """Serve the view of `bus_config.robot` until `stop` is set. `on_url(url,
     local_url)` is told the address to open, as soon as the page is served."""
+    # A launcher's nicer priority taken before rerun's threads start: docs/realtime.md.
+    realtime.apply_env()
     keys = RobotKeys(bus_config.robot)
     rec = sc.new_recording("palro_view")
     server = sc.Server(rec, config.grpc_port, config.web_port, config.memory_limit,

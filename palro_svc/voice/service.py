@@ -24,7 +24,7 @@ from typing import Callable
 import numpy as np
 
 from palro.v1 import coordinator_pb2, voice_pb2
-from palro_svc import bus
+from palro_svc import bus, realtime
 from palro_svc.bus.keys import RobotKeys
 from palro_svc.errors import BusError, PalroError
 from palro_svc.voice.audio import BLOCK, RATE, Microphone, blocks_of, read_wav
@@ -280,6 +280,9 @@ def run(cfg: ListenerConfig, stop: threading.Event, on_heard: Callable[[Heard], 
                 listener.microphone(mic, cfg.device, stop)
         return listen
 
+    # A launcher's priority before any thread starts (docs/realtime.md); the
+    # recogniser caps torch's threads itself when it loads torch (recognizer.py).
+    realtime.apply_env()
     try:
         # Files are read without a router: do not wait for one.
         bus.run_service(SERVICE, cfg.bus, setup, stop, wait_for_router=not cfg.wav)

@@ -89,7 +89,7 @@ class ModeReply(_message.Message):
     def __init__(self, mode: _Optional[_Union[Mode, str]] = ..., previous: _Optional[_Union[Mode, str]] = ...) -> None: ...
 
 class RobotStatus(_message.Message):
-    __slots__ = ("stamp_ns", "mode", "torso_tilt", "upright", "targets_accepted", "targets_rejected", "targets_clamped", "watchdog_holding", "last_rejection", "sim_time", "realtime_factor", "last_target_source", "target_latency_p50_us", "target_latency_p99_us", "faults", "estopped", "faults_total", "last_fault")
+    __slots__ = ("stamp_ns", "mode", "torso_tilt", "upright", "targets_accepted", "targets_rejected", "targets_clamped", "watchdog_holding", "last_rejection", "sim_time", "realtime_factor", "last_target_source", "target_latency_p50_us", "target_latency_p99_us", "faults", "estopped", "faults_total", "last_fault", "loop_overruns", "loop_late_p99_us", "loop_late_max_us", "watchdog_holds", "scheduling")
     STAMP_NS_FIELD_NUMBER: _ClassVar[int]
     MODE_FIELD_NUMBER: _ClassVar[int]
     TORSO_TILT_FIELD_NUMBER: _ClassVar[int]
@@ -108,6 +108,11 @@ class RobotStatus(_message.Message):
     ESTOPPED_FIELD_NUMBER: _ClassVar[int]
     FAULTS_TOTAL_FIELD_NUMBER: _ClassVar[int]
     LAST_FAULT_FIELD_NUMBER: _ClassVar[int]
+    LOOP_OVERRUNS_FIELD_NUMBER: _ClassVar[int]
+    LOOP_LATE_P99_US_FIELD_NUMBER: _ClassVar[int]
+    LOOP_LATE_MAX_US_FIELD_NUMBER: _ClassVar[int]
+    WATCHDOG_HOLDS_FIELD_NUMBER: _ClassVar[int]
+    SCHEDULING_FIELD_NUMBER: _ClassVar[int]
     stamp_ns: int
     mode: Mode
     torso_tilt: float
@@ -126,7 +131,12 @@ class RobotStatus(_message.Message):
     estopped: bool
     faults_total: int
     last_fault: str
-    def __init__(self, stamp_ns: _Optional[int] = ..., mode: _Optional[_Union[Mode, str]] = ..., torso_tilt: _Optional[float] = ..., upright: _Optional[bool] = ..., targets_accepted: _Optional[int] = ..., targets_rejected: _Optional[int] = ..., targets_clamped: _Optional[int] = ..., watchdog_holding: _Optional[bool] = ..., last_rejection: _Optional[str] = ..., sim_time: _Optional[float] = ..., realtime_factor: _Optional[float] = ..., last_target_source: _Optional[str] = ..., target_latency_p50_us: _Optional[float] = ..., target_latency_p99_us: _Optional[float] = ..., faults: _Optional[_Iterable[_Union[ServoFault, _Mapping]]] = ..., estopped: _Optional[bool] = ..., faults_total: _Optional[int] = ..., last_fault: _Optional[str] = ...) -> None: ...
+    loop_overruns: int
+    loop_late_p99_us: float
+    loop_late_max_us: float
+    watchdog_holds: int
+    scheduling: str
+    def __init__(self, stamp_ns: _Optional[int] = ..., mode: _Optional[_Union[Mode, str]] = ..., torso_tilt: _Optional[float] = ..., upright: _Optional[bool] = ..., targets_accepted: _Optional[int] = ..., targets_rejected: _Optional[int] = ..., targets_clamped: _Optional[int] = ..., watchdog_holding: _Optional[bool] = ..., last_rejection: _Optional[str] = ..., sim_time: _Optional[float] = ..., realtime_factor: _Optional[float] = ..., last_target_source: _Optional[str] = ..., target_latency_p50_us: _Optional[float] = ..., target_latency_p99_us: _Optional[float] = ..., faults: _Optional[_Iterable[_Union[ServoFault, _Mapping]]] = ..., estopped: _Optional[bool] = ..., faults_total: _Optional[int] = ..., last_fault: _Optional[str] = ..., loop_overruns: _Optional[int] = ..., loop_late_p99_us: _Optional[float] = ..., loop_late_max_us: _Optional[float] = ..., watchdog_holds: _Optional[int] = ..., scheduling: _Optional[str] = ...) -> None: ...
 
 class ServoFault(_message.Message):
     __slots__ = ("joint", "servo", "kind", "message", "since_ns")
