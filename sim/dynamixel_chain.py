@@ -31,13 +31,11 @@ through the standalone entry's stdin (see `main`).
 from __future__ import annotations
 
 import argparse
-import bisect
 import errno
 import json
 import os
 import pty
 import queue
-import random
 import select
 import signal
 import sys
@@ -45,12 +43,11 @@ import termios
 import threading
 import time
 import tty
-from collections import Counter
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
 
-from palro_sim.dynamixel_protocol import ALERT, BROADCAST_ID, Err, Framer, Inst, Packet, status
+from palro_sim.dynamixel_bus import ChainStats, ServoBus
+from palro_sim.dynamixel_protocol import Framer
 from palro_sim.dynamixel_servo import BAUD_RATES, EmulatedServo, ServoSpec
 
 __all__ = ["EmulatedChain", "EmulatedServo", "ServoSpec", "ChainStats", "parse_ids", "main"]
@@ -59,34 +56,7 @@ __all__ = ["EmulatedChain", "EmulatedServo", "ServoSpec", "ChainStats", "parse_i
 # receive timeout does (the SDK writes a packet in one go, so a real pause
 # means a truncated packet).
 PARTIAL_PACKET_S = 0.02
-# How long a rebooted servo is deaf before it answers again.
-REBOOT_S = 0.05
 _TERMIOS_SPEEDS = {getattr(termios, n): int(n[1:]) for n in dir(termios) if n[:1] == "B" and n[1:].isdigit()}
-
-
-@dataclass
-class ChainStats:
-    """Counters since start. `refused` counts by kind: crc, length, access,
-    range, instruction, header (garbage bytes dropped before a header),
-    partial (a packet that never completed)."""
-
-    packets: int = 0  # whole instruction packets cut from the stream
-    served: int = 0  # packets at least one servo acted on
-    status_sent: int = 0
-    corrupted_sent: int = 0
-    refused: Counter = field(default_factory=Counter)
-    # How late status packets left against their wire-time schedule (the
-    # emulator's own error: a busy machine or the GIL).
-    late_max_s: float = 0.0
-    late_sum_s: float = 0.0
-    late_over_100us: int = 0
-    late_over_1ms: int = 0
-
-    def as_dict(self) -> dict:
-        d = {k: v for k, v in vars(self).items() if k != "refused"}
-        d["refused"] = dict(self.refused)
-        d["late_mean_s"] = self.late_sum_s / self.status_sent if self.status_sent else 0.0
-        return d
 
 
 def _tight_timers():
@@ -116,18 +86,10 @@ class EmulatedChain:
     def __init__(self, servos: Sequence[ServoSpec] | Sequence[int], *, baudrate: int | None = None,
                  link: str | os.PathLike | None = None, time_constant_s: float = 0.05, seed: int = 0):
         specs = [s if isinstance(s, ServoSpec) else ServoSpec(id=int(s)) for s in servos]
-        if len({s.id for s in specs}) != len(specs):
-            raise ValueError("servo ids must be unique")
-        t0 = time.monotonic()
-        self._servos = [EmulatedServo(s, t0, time_constant_s) for s in specs]
-        for k, s in enumerate(self._servos):
-            s.index = k
+        self._bus = ServoBus(specs, time.monotonic(), time_constant_s, seed)
+        self.stats = self._bus.stats
         self.baudrate = baudrate
         self.link = Path(link) if link is not None else None
-        self.stats = ChainStats()
-        self._rng = random.Random(seed)
-        self._silent: set[int] = set()
-        self._corrupt: dict[int, float] = {}
         self._lock = threading.RLock()
         self._cmds: queue.SimpleQueue = queue.SimpleQueue()
         self._wake_r, self._wake_w = os.pipe()
@@ -135,9 +97,9 @@ class EmulatedChain:
         self._slave_name = ""
         self._thread: threading.Thread | None = None
         self._running = False
-        self._out: list[tuple[float, bytes]] = []  # (due, packet), due ascending
+        self._out = self._bus.out
         self._framer = Framer()
-        self._last_rx = 0.0
+        self._last_rx = self._first_seen = 0.0
 
     # --- life --------------------------------------------------------------
     @property
@@ -207,24 +169,18 @@ class EmulatedChain:
         return box[0] if box else None
 
     # --- reading state, injecting faults ------------------------------------
-    def _by_id(self, dxl_id: int) -> EmulatedServo:
-        for s in self._servos:
-            if s.get("ID") == dxl_id:
-                return s
-        raise KeyError(f"no servo with id {dxl_id}")
-
     def servo(self, id: int) -> "ServoView":
-        return ServoView(self, self._by_id(id))
+        return ServoView(self, self._bus.by_id(id))
 
     @property
     def ids(self) -> list[int]:
-        return [s.get("ID") for s in self._servos]
+        return [s.get("ID") for s in self._bus.servos]
 
     def move_by_hand(self, id: int, ticks: int):
         """A person moves the horn so that Present Position reads `ticks`. With
         the torque on the servo holds its goal and the push has no effect."""
         with self._lock:
-            s = self._by_id(id)
+            s = self._bus.by_id(id)
             s.advance(time.monotonic())
             if not s.torque:
                 s.x = float(ticks - s.get("Homing_Offset") - s.slip)
@@ -232,21 +188,22 @@ class EmulatedChain:
 
     def silence(self, id: int, silent: bool = True):
         with self._lock:
-            (self._silent.add if silent else self._silent.discard)(self._by_id(id).index)
+            (self._bus.silent.add if silent else self._bus.silent.discard)(self._bus.by_id(id).index)
 
     def corrupt(self, id: int, fraction: float = 1.0):
         """That fraction of the servo's status packets leave with a bad CRC (0 heals)."""
         with self._lock:
-            self._corrupt[self._by_id(id).index] = float(fraction)
-            if not any(self._corrupt.values()):
-                self._corrupt.clear()
+            corrupt = self._bus.corrupt
+            corrupt[self._bus.by_id(id).index] = float(fraction)
+            if not any(corrupt.values()):
+                corrupt.clear()
 
     def hardware_error(self, id: int, bits: int):
         """Set Hardware Error Status bits. Those in the servo's Shutdown (63)
         turn its torque off; any bit sets the alert bit (0x80) in every status
         packet it sends. Only a reboot clears them."""
         with self._lock:
-            s = self._by_id(id)
+            s = self._bus.by_id(id)
             s.advance(time.monotonic())
             s.set("Hardware_Error_Status", s.get("Hardware_Error_Status") | (bits & 0x3F))
             if bits & s.get("Shutdown"):
@@ -257,7 +214,7 @@ class EmulatedChain:
         """Present Position reads `ticks` from now on, whatever the goal (a horn
         slipped on its spline); None heals it."""
         with self._lock:
-            s = self._by_id(id)
+            s = self._bus.by_id(id)
             s.advance(time.monotonic())
             s.slip = 0 if ticks is None else int(ticks) - (int(round(s.x)) + s.get("Homing_Offset"))
 
@@ -337,12 +294,12 @@ class EmulatedChain:
         if self._framer.garbage > garbage:
             self.stats.refused["header"] += self._framer.garbage - garbage
         baud = self.current_baudrate()
-        t = getattr(self, "_first_seen", t_seen)
+        t = self._first_seen
         for p in packets:
             t += p.size * 10.0 / baud
             self.stats.packets += 1
             with self._lock:
-                t = self._serve(p, t, baud)
+                t = self._bus.serve(p, t, baud)
         self._first_seen = t_seen
 
     def current_baudrate(self) -> int:
@@ -354,210 +311,6 @@ class EmulatedChain:
             return 1_000_000
 
     # --- serving a packet ----------------------------------------------------
-    def _listening(self, t: float) -> list[EmulatedServo]:
-        return [s for s in self._servos if s.index not in self._silent and t >= s.booting_until]
-
-    def _reply(self, s: EmulatedServo, t: float, err: int, params: bytes, baud: int, inst: int) -> float:
-        """Queue s's status to finish at t + its return delay + its bytes; return that time.
-        Status Return Level 0 answers only ping, 1 also reads, 2 everything."""
-        level = s.get("Status_Return_Level")
-        if inst != Inst.PING and (level == 0 or (level == 1 and inst not in (Inst.READ, Inst.SYNC_READ,
-                                                                                Inst.BULK_READ))):
-            return t
-        if s.get("Hardware_Error_Status"):
-            err |= ALERT
-        pkt = status(s.get("ID"), err, params)
-        fraction = self._corrupt.get(s.index, 0.0) if self._corrupt else 0.0
-        if fraction and self._rng.random() < fraction:
-            pkt = pkt[:-2] + bytes([pkt[-2] ^ 0xFF, pkt[-1]])
-            self.stats.corrupted_sent += 1
-        t += s.get("Return_Delay_Time") * 2e-6 + len(pkt) * 10.0 / baud
-        bisect.insort(self._out, (t, pkt))
-        self.stats.status_sent += 1
-        return t
-
-    def _serve(self, p: Packet, t: float, baud: int) -> float:
-        """Act on one instruction packet that ended on the wire at t; return
-        when the bus is free again."""
-        listening = self._listening(t)
-        if p.id == BROADCAST_ID:
-            targets = listening
-        else:
-            targets = [s for s in listening if s.get("ID") == p.id]
-        if not targets:
-            return t
-        for s in targets:
-            s.advance(t)
-        if not p.crc_ok:
-            self.stats.refused["crc"] += 1
-            if p.id != BROADCAST_ID:
-                t = self._reply(targets[0], t, Err.CRC, b"", baud, Inst.PING)
-            return t
-        self.stats.served += 1
-        handler = _HANDLERS.get(p.inst)
-        if handler is None:
-            self.stats.refused["instruction"] += 1
-            if p.id != BROADCAST_ID:
-                t = self._reply(targets[0], t, Err.INSTRUCTION, b"", baud, Inst.PING)
-            return t
-        return handler(self, p, targets, t, baud)
-
-    def _refuse(self, kind: str, err: int) -> int:
-        if err:
-            self.stats.refused[{Err.DATA_LENGTH: "length", Err.ACCESS: "access", Err.DATA_RANGE: "range"}
-                               .get(err, kind)] += 1
-        return err
-
-    def _ping(self, p, targets, t, baud):
-        if p.params:
-            return self._answer_each(p, targets, t, baud, lambda s: (self._refuse("length", Err.DATA_LENGTH), b""))
-        return self._answer_each(p, targets, t, baud, lambda s: (
-            Err.NONE, s.get("Model_Number").to_bytes(2, "little") + bytes([s.get("Firmware_Version")])))
-
-    def _answer_each(self, p, targets, t, baud, answer):
-        # Broadcast ping: every servo in id order, each after the one before it.
-        for s in sorted(targets, key=lambda s: s.get("ID")):
-            err, data = answer(s)
-            t = self._reply(s, t, err, data, baud, p.inst)
-        return t
-
-    def _read(self, p, targets, t, baud):
-        if p.id == BROADCAST_ID:
-            return t
-        s = targets[0]
-        if len(p.params) != 4:
-            return self._reply(s, t, self._refuse("length", Err.DATA_LENGTH), b"", baud, p.inst)
-        addr, length = int.from_bytes(p.params[:2], "little"), int.from_bytes(p.params[2:], "little")
-        err, data = s.read(addr, length)
-        return self._reply(s, t, self._refuse("access", err), data, baud, p.inst)
-
-    def _write(self, p, targets, t, baud):
-        if len(p.params) < 3:
-            err = self._refuse("length", Err.DATA_LENGTH)
-            return t if p.id == BROADCAST_ID else self._reply(targets[0], t, err, b"", baud, p.inst)
-        addr, data = int.from_bytes(p.params[:2], "little"), p.params[2:]
-        for s in targets:
-            err = self._refuse("write", s.write(addr, data, t))
-            if p.id != BROADCAST_ID:
-                t = self._reply(s, t, err, b"", baud, p.inst)
-        return t
-
-    def _reg_write(self, p, targets, t, baud):
-        if len(p.params) < 3:
-            err = self._refuse("length", Err.DATA_LENGTH)
-            return t if p.id == BROADCAST_ID else self._reply(targets[0], t, err, b"", baud, p.inst)
-        addr, data = int.from_bytes(p.params[:2], "little"), p.params[2:]
-        for s in targets:
-            err = self._refuse("write", s.check_write(addr, data))
-            if not err:
-                s.registered = (addr, data)
-            if p.id != BROADCAST_ID:
-                t = self._reply(s, t, err, b"", baud, p.inst)
-        return t
-
-    def _action(self, p, targets, t, baud):
-        for s in targets:
-            err = Err.NONE
-            if s.registered is not None:
-                err = self._refuse("write", s.write(*s.registered, t))
-                s.registered = None
-            if p.id != BROADCAST_ID:
-                t = self._reply(s, t, err, b"", baud, p.inst)
-        return t
-
-    def _reboot(self, p, targets, t, baud):
-        for s in targets:
-            if p.id != BROADCAST_ID:
-                t = self._reply(s, t, Err.NONE, b"", baud, p.inst)
-            s.reboot(t)
-            s.booting_until = t + REBOOT_S
-        return t
-
-    def _factory_reset(self, p, targets, t, baud):
-        # Option 0xFF resets everything, 0x01 all but the ID, 0x02 all but ID and baud rate.
-        keep = {b"\xff": (), b"\x01": ("ID",), b"\x02": ("ID", "Baud_Rate")}.get(bytes(p.params))
-        for s in targets:
-            if keep is None:
-                err = self._refuse("range", Err.DATA_RANGE)
-            else:
-                err = Err.NONE
-            if p.id != BROADCAST_ID:
-                t = self._reply(s, t, err, b"", baud, p.inst)
-            if keep is not None:
-                s.factory_reset(keep, t)
-        return t
-
-    def _sync_read(self, p, targets, t, baud):
-        # START_L START_H LEN_L LEN_H ID1 ID2 ...; each listed servo answers in
-        # list order once the status before it has ended.
-        if p.id != BROADCAST_ID or len(p.params) < 5:
-            self.stats.refused["length"] += 1
-            return t
-        addr, length = int.from_bytes(p.params[:2], "little"), int.from_bytes(p.params[2:4], "little")
-        return self._read_list(p, [(i, addr, length) for i in p.params[4:]], t, baud)
-
-    def _bulk_read(self, p, targets, t, baud):
-        # (ID, START_L, START_H, LEN_L, LEN_H) per servo.
-        if p.id != BROADCAST_ID or not p.params or len(p.params) % 5:
-            self.stats.refused["length"] += 1
-            return t
-        q = p.params
-        return self._read_list(p, [(q[k], int.from_bytes(q[k + 1:k + 3], "little"),
-                                    int.from_bytes(q[k + 3:k + 5], "little")) for k in range(0, len(q), 5)], t, baud)
-
-    def _read_list(self, p, wanted, t, baud):
-        listening = {s.get("ID"): s for s in self._listening(t)}
-        for dxl_id, addr, length in wanted:
-            s = listening.get(dxl_id)
-            if s is None:
-                # The next servo waits for this one's status, which never comes:
-                # a silent servo breaks the rest of the read, as on a real bus.
-                break
-            err, data = s.read(addr, length)
-            t = self._reply(s, t, self._refuse("access", err), data, baud, p.inst)
-        return t
-
-    def _sync_write(self, p, targets, t, baud):
-        # START_L START_H LEN_L LEN_H then (ID, DATA[LEN]) per servo; no status.
-        if p.id != BROADCAST_ID or len(p.params) < 4:
-            self.stats.refused["length"] += 1
-            return t
-        addr, length = int.from_bytes(p.params[:2], "little"), int.from_bytes(p.params[2:4], "little")
-        body = p.params[4:]
-        if length < 1 or len(body) % (length + 1):
-            self.stats.refused["length"] += 1
-            return t
-        self._write_list([(body[k], addr, body[k + 1:k + 1 + length]) for k in range(0, len(body), length + 1)], t)
-        return t
-
-    def _bulk_write(self, p, targets, t, baud):
-        # (ID, START_L, START_H, LEN_L, LEN_H, DATA[LEN]) per servo; no status.
-        q, k, items = p.params, 0, []
-        while k + 5 <= len(q):
-            length = int.from_bytes(q[k + 3:k + 5], "little")
-            items.append((q[k], int.from_bytes(q[k + 1:k + 3], "little"), q[k + 5:k + 5 + length]))
-            k += 5 + length
-        if p.id != BROADCAST_ID or k != len(q) or not items:
-            self.stats.refused["length"] += 1
-            return t
-        self._write_list(items, t)
-        return t
-
-    def _write_list(self, items, t):
-        listening = {s.get("ID"): s for s in self._listening(t)}
-        for dxl_id, addr, data in items:
-            s = listening.get(dxl_id)
-            if s is not None:
-                self._refuse("write", s.write(addr, bytes(data), t))
-
-
-_HANDLERS = {Inst.PING: EmulatedChain._ping, Inst.READ: EmulatedChain._read, Inst.WRITE: EmulatedChain._write,
-             Inst.REG_WRITE: EmulatedChain._reg_write, Inst.ACTION: EmulatedChain._action,
-             Inst.REBOOT: EmulatedChain._reboot, Inst.FACTORY_RESET: EmulatedChain._factory_reset,
-             Inst.SYNC_READ: EmulatedChain._sync_read, Inst.SYNC_WRITE: EmulatedChain._sync_write,
-             Inst.BULK_READ: EmulatedChain._bulk_read, Inst.BULK_WRITE: EmulatedChain._bulk_write}
-
-
 class ServoView:
     """One servo's state as of now, read from the test's side."""
 
@@ -615,7 +368,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     Faults from another process: one command a line on stdin, e.g.
     `silence 3`, `heal 3` (answers, no corruption), `corrupt 3 0.5`,
     `hwerror 3 0x20`, `present 3 5000`, `present 3 none`, `hand 3 1024`,
-    `unplug`, `replug`. Each prints `ok` or `error: ...`."""
+    `unplug`, `replug`. Each prints `ok` or `error: ...`; `stats` prints the
+    counters as one JSON line (also printed on stderr at exit)."""
     ap = argparse.ArgumentParser(prog="python -m palro_sim.dynamixel_chain", description=main.__doc__)
     ap.add_argument("--link", help="a symlink to the pty that survives unplug/replug")
     ap.add_argument("--ids", default="1-20", help="servo ids, e.g. 1-20 or 1,2,5-7 (default: the OP3's 1-20)")
@@ -663,6 +417,9 @@ def _commands(chain: EmulatedChain, stream, stop: threading.Event):
                 chain.force_present(int(nums[0]), None if nums[1] == "none" else int(nums[1]))
             elif cmd == "hand":
                 chain.move_by_hand(int(nums[0]), int(nums[1]))
+            elif cmd == "stats":
+                print(json.dumps(chain.stats.as_dict()), flush=True)  # instead of "ok"
+                continue
             elif cmd == "unplug":
                 chain.unplug()
             elif cmd == "replug":

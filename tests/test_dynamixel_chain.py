@@ -126,8 +126,14 @@ def test_the_table_is_data_every_item_fits_and_none_overlap():
 
 # --- through the real SDK ----------------------------------------------------------
 @pytest.fixture
-def sdk():
-    return pytest.importorskip("dynamixel_sdk")
+def sdk(monkeypatch):
+    sdk = pytest.importorskip("dynamixel_sdk")
+    # The SDK gives up on a status packet after 2 x LATENCY_TIMER (16 ms) + 2 ms
+    # plus the bytes' time. A loaded 2-core CI machine can keep the emulator's
+    # thread off a core that long; 50 makes it 102 ms. Nothing else changes,
+    # and the tests that expect a timeout still get one, later.
+    monkeypatch.setattr(sdk.port_handler, "LATENCY_TIMER", 50)
+    return sdk
 
 
 @pytest.fixture(autouse=True)
