@@ -23,6 +23,13 @@ from the addressed servo; a garbled header, or a packet that never completes
 Data Length error; see `EmulatedServo.check_write` for access and range errors.
 Broadcast instructions (other than ping, sync read and bulk read) never answer.
 
+The servo model is `palro_sim.dynamixel_servo` (the control table, motion,
+units); which servo answers what, in which order, is `palro_sim.dynamixel_bus`.
+As on a real servo, torque on drives the horn to the Goal Position in the
+table, so a host that moved a limp servo by hand writes the goal = present
+position before it turns the torque back on. The servos hear whatever baud
+the port is set to; Baud Rate (8) is stored, not enforced.
+
 Faults are injected from the owning process (`silence`, `corrupt`,
 `hardware_error`, `force_present`, `unplug`/`replug`), or from another one
 through the standalone entry's stdin (see `main`).
@@ -310,7 +317,7 @@ class EmulatedChain:
         except termios.error:
             return 1_000_000
 
-    # --- serving a packet ----------------------------------------------------
+
 class ServoView:
     """One servo's state as of now, read from the test's side."""
 

@@ -17,6 +17,7 @@ import time
 
 import pytest
 
+from palro_sim.dynamixel_bus import ServoBus
 from palro_sim.dynamixel_chain import EmulatedChain, ServoSpec, parse_ids
 from palro_sim.dynamixel_protocol import ALERT, Err, Framer, Inst, crc16, encode, status, stuff, unstuff
 from palro_sim.dynamixel_servo import TABLE, TICKS_PER_S_PER_UNIT, EmulatedServo
@@ -122,6 +123,35 @@ def test_the_table_is_data_every_item_fits_and_none_overlap():
             seen[a] = name
     assert TABLE["Present_Current"].address == 126 and TABLE["Present_Position"].address == 132
     assert TABLE["Goal_Position"].address == 116 and TABLE["Torque_Enable"].address == 64
+
+
+# --- the bus's schedule, in exact time ------------------------------------------------
+def _sync_read_packet(ids, address=126, length=10):
+    (p,) = Framer().feed(encode(0xFE, Inst.SYNC_READ, bytes([address, 0, length, 0, *ids])))
+    return p
+
+
+def test_each_status_is_due_after_the_one_before_plus_its_return_delay_and_bytes():
+    bus = ServoBus([ServoSpec(id=i, return_delay_us=100) for i in (1, 2, 3)], t0=0.0, time_constant_s=0.05)
+    t_free = bus.serve(_sync_read_packet([3, 1, 2]), 1.0, 2_000_000)
+    per = 100e-6 + (11 + 10) * 10 / 2_000_000
+    assert [d for d, _ in bus.out] == pytest.approx([1.0 + per, 1.0 + 2 * per, 1.0 + 3 * per], abs=1e-12)
+    assert [pkt[4] for _, pkt in bus.out] == [3, 1, 2]  # in the order the sync read lists them
+    assert t_free == pytest.approx(1.0 + 3 * per)
+
+
+def test_a_silent_servo_breaks_the_rest_of_a_sync_read():
+    bus = ServoBus([ServoSpec(id=i) for i in (1, 2, 3)], t0=0.0, time_constant_s=0.05)
+    bus.silent.add(bus.by_id(2).index)
+    bus.serve(_sync_read_packet([1, 2, 3]), 1.0, 1_000_000)
+    assert [pkt[4] for _, pkt in bus.out] == [1]
+
+
+def test_broadcast_writes_never_answer():
+    bus = ServoBus([ServoSpec(id=i) for i in (1, 2)], t0=0.0, time_constant_s=0.05)
+    (p,) = Framer().feed(encode(0xFE, Inst.WRITE, bytes([65, 0, 1])))
+    bus.serve(p, 1.0, 1_000_000)
+    assert bus.out == [] and bus.by_id(1).get("LED") == 1 and bus.by_id(2).get("LED") == 1
 
 
 # --- through the real SDK ----------------------------------------------------------
