@@ -17,7 +17,9 @@ lazily and exactly. Present Current is proportional to the tracking error (a
 position P controller's output) saturated at the Current Limit (38). With torque
 off the horn is free: it stays wherever `move_by_hand` puts it. Other operating
 modes are stored but the servo then holds still; gains, Profile Acceleration,
-Goal PWM and the Bus Watchdog are stored and not modelled.
+Goal PWM, Drive Mode, Baud Rate and the Bus Watchdog are stored and not
+modelled. The position limits bound Goal Position in every mode (a real servo
+ignores them in extended position mode, 4).
 """
 
 from __future__ import annotations

@@ -319,6 +319,8 @@ def test_a_truncated_packet_is_dropped_and_the_bus_recovers(bus, sdk, chain):
     ("write a read-only item", bytes([132, 0, 0, 0, 0, 0]), Inst.WRITE, Err.ACCESS),
     ("write into a reserved gap", bytes([14, 0, 1]), Inst.WRITE, Err.ACCESS),
     ("read past the table", bytes([146, 0, 8, 0]), Inst.READ, Err.ACCESS),
+    ("write past the table", bytes([0x2C, 0x01, 1]), Inst.WRITE, Err.ACCESS),
+    ("write with no data", bytes([65, 0]), Inst.WRITE, Err.DATA_LENGTH),
     ("LED = 2", bytes([65, 0, 2]), Inst.WRITE, Err.DATA_RANGE),
     ("Return Delay Time 255", bytes([9, 0, 255]), Inst.WRITE, Err.DATA_RANGE),
     ("an unknown instruction", b"", 0x77, Err.INSTRUCTION),
