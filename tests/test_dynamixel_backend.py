@@ -20,7 +20,7 @@ from palro_svc.robot.backend import BackendOptions
 from palro_svc.robot.dynamixel import joint_map as jm
 from palro_svc.robot.dynamixel.backend import PROBE_S, DynamixelBackend
 from palro_svc.robot.dynamixel.control_table import CENTRE_TICK, span
-from palro_svc.robot.dynamixel.faults import MISSES, RECOVERY
+from palro_svc.robot.dynamixel.faults import MIN_BAD_S, MISSES, RECOVERY
 from palro_svc.robot.palro import UPPER_BODY, load_model
 
 MODEL = load_model()
@@ -230,7 +230,10 @@ def test_a_servo_that_stops_answering_is_one_fault_the_others_are_commanded_and_
     goal = MODEL.home.copy()
     cycles(robot, 3, goal)
     chain.silence(5)
-    cycles(robot, MISSES + 2, goal)
+    t0, reads = time.monotonic(), chain.stats.packets
+    until(lambda: robot.faults(), robot, 5, goal, "the fault")
+    # Not on one lost packet: MISSES reads in a row, over MIN_BAD_S.
+    assert time.monotonic() - t0 >= MIN_BAD_S and chain.stats.packets - reads >= MISSES
     assert faults_of(robot) == {(5, "no_answer")}
     assert "servo 5 (r_elbow): not answering" in robot.faults()[0].message
     # The servos after it in the Sync Read still answer, and are still commanded.
@@ -252,7 +255,7 @@ def test_a_servo_that_stops_answering_is_one_fault_the_others_are_commanded_and_
 def test_corrupted_packets_are_a_crc_fault_until_they_are_clean_again(robot, chain, caplog):
     caplog.set_level(logging.INFO, logger="palro.robot.dynamixel")
     chain.corrupt(12, 1.0)
-    cycles(robot, MISSES + 2)
+    until(lambda: robot.faults(), robot, 5, None, "the fault")
     assert faults_of(robot) == {(12, "crc")}
     assert "servo 12 (l_hip_pitch): corrupted packets (CRC)" in robot.faults()[0].message
     # A servo after it in the Sync Read is still read: a corrupted packet is still a packet.

@@ -42,7 +42,7 @@ from palro_svc.robot.backend import BackendOptions, Measured, RobotBackend, Serv
 from palro_svc.robot.dynamixel import joint_map as jm
 from palro_svc.robot.dynamixel.control_table import (
     ALERT, POSITION_CONTROL, VELOCITY_UNIT_RAD_S, decode, hardware_error_text, model_name)
-from palro_svc.robot.dynamixel.faults import MISSES as _ROW, FaultBook, log
+from palro_svc.robot.dynamixel.faults import MIN_BAD_S, MISSES as _ROW, FaultBook, log
 from palro_svc.robot.dynamixel.servo_bus import DEFAULT_LATENCY_MS, BusFault, PortError, ServoBus
 from palro_svc.robot.model import RobotModel
 from palro_svc.robot.palro import UPPER_BODY, load_model
@@ -275,13 +275,13 @@ class DynamixelBackend(RobotBackend):
             self._check_hardware(sid, reply.error)
             self._check_limits(sid, j, self._q[i])
         for sid in res.corrupt:
-            self.book.bad(sid, "crc", f"corrupted packets (CRC), {_ROW} in a row")
+            self.book.bad(sid, "crc", f"corrupted packets (CRC), {_ROW} in a row over {MIN_BAD_S:g} s")
             self._v[self._index[sid]] = 0.0
         # A servo that does not answer a Sync Read silences every one after it
         # (each waits for the status before its own): only the first is to blame.
         first = next((sid for sid in self._ids if sid in res.missing), None)
         if first is not None:
-            self.book.bad(first, "no_answer", f"not answering ({_ROW} Sync Reads in a row)")
+            self.book.bad(first, "no_answer", f"not answering ({_ROW} Sync Reads in a row, {MIN_BAD_S:g} s)")
             self._recovering.discard(first)
         for sid in res.missing:
             self._v[self._index[sid]] = 0.0

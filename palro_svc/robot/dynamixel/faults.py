@@ -17,6 +17,9 @@ from palro_svc.robot.backend import ServoFault
 log = logging.getLogger("palro.robot.dynamixel")
 
 MISSES = 3
+# ... over at least this long (s): a host or an emulator that stalls for a
+# moment loses a few reads of every servo, a servo that is gone stays gone.
+MIN_BAD_S = 0.2
 RECOVERY = 10
 
 # kind -> what a person reads after "servo 5 (r_elbow): "
@@ -34,6 +37,7 @@ class FaultBook:
         self._names = names                      # servo id -> joint
         self._faults: dict[int, ServoFault] = {}
         self._bad: dict[int, int] = {}           # consecutive bad cycles
+        self._bad_since: dict[int, float] = {}   # monotonic time of the first of them
         self._good: dict[int, int] = {}          # consecutive good cycles while faulted
         self._list: list[ServoFault] = []
         self.total = 0                           # faults raised since start
@@ -76,7 +80,10 @@ class FaultBook:
         self.bus_errors += 1
         self._good[sid] = 0
         n = self._bad[sid] = self._bad.get(sid, 0) + 1
-        if n >= MISSES and self.kind(sid) in (None, "no_answer", "crc"):
+        now = time.monotonic()
+        if n == 1:
+            self._bad_since[sid] = now
+        if n >= MISSES and now - self._bad_since[sid] >= MIN_BAD_S and self.kind(sid) in (None, "no_answer", "crc"):
             self.raise_(sid, kind, detail)
 
     def good(self, sid: int) -> None:
