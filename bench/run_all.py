@@ -1,5 +1,5 @@
 """Run every benchmark in bench/ (each writes bench/results/NAME.{json,md}),
-then copy the tables into the README's Benchmarks section."""
+then quote each result in the documentation's benchmarks page (docs/benchmarks.md)."""
 
 import subprocess
 import sys

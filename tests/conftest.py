@@ -30,6 +30,7 @@ MARKS_BY_FILE = {
     "test_compose_secure.py": "docker",
     "test_netns.py": "netns",
     "test_demo.py": "slow",
+    "test_tutorial.py::test_the_tutorial_runs_as_written_on_a_private_stack": "slow",
     "test_hardening_demo.py": "slow",
     "test_install.py": "slow",
     "test_generate_cli.py": "slow",
@@ -57,12 +58,35 @@ MARKS_BY_FILE = {
 }
 
 
+# Under pytest-xdist (`make test`: `-n`, `--dist loadgroup`) a file runs on
+# one worker, so its module-scoped stack or trained model is made once; files
+# that must not run at the same time share a group. Both Compose files build
+# the same image (and the stand-in base, with debootstrap, into one folder).
+GROUP_BY_FILE = {"test_compose.py": "docker", "test_compose_secure.py": "docker"}
+
+# A file's expected cost from its marks, in seconds: the markers' own
+# definitions ("slow: a minute or more"). Files are handed to the workers
+# most expensive first, so that no long file starts last and runs alone.
+COST_BY_MARK = {"docker": 600, "netns": 120, "slow": 60, "process": 10}
+
+
+def _file(item) -> str:
+    return item.nodeid.split("/")[-1].split("::")[0]
+
+
 def pytest_collection_modifyitems(config, items):
+    cost: dict[str, float] = {}
     for item in items:
         name = item.nodeid.split("/")[-1].split("[")[0]
-        for key in (name.split("::")[0], name):
+        for key in (_file(item), name):
             if key in MARKS_BY_FILE:
                 item.add_marker(getattr(pytest.mark, MARKS_BY_FILE[key]))
+        group = GROUP_BY_FILE.get(_file(item), _file(item))
+        item.add_marker(pytest.mark.xdist_group(group))
+        marks = [COST_BY_MARK[m] for m in COST_BY_MARK if item.get_closest_marker(m)]
+        cost[group] = cost.get(group, 0.0) + (max(marks) if marks else 1.0)
+    # A stable sort by group keeps each file's tests together and in order.
+    items.sort(key=lambda it: -cost[GROUP_BY_FILE.get(_file(it), _file(it))])
 
 
 def wait_port(port: int, timeout: float = 10.0) -> None:
