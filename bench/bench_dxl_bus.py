@@ -76,9 +76,14 @@ class Host:
         g = self.sdk.GroupSyncWrite(self.port, self.ph, 9, 1)
         for i in IDS:
             g.addParam(i, [us // 2])
-        assert g.txPacket() == self.sdk.COMM_SUCCESS
         for i in check:
-            value, result, _ = self.ph.read1ByteTxRx(self.port, i, 9)
+            # A loaded machine can make the SDK time out now and then: read
+            # until an answer comes, then it must be the value written.
+            for _ in range(10):
+                assert g.txPacket() == self.sdk.COMM_SUCCESS
+                value, result, _ = self.ph.read1ByteTxRx(self.port, i, 9)
+                if result == self.sdk.COMM_SUCCESS:
+                    break
             assert (value, result) == (us // 2, self.sdk.COMM_SUCCESS), (i, value, result)
 
     def cycle(self, k: int) -> tuple[float, float, int]:
@@ -91,6 +96,21 @@ class Host:
             self.write.changeParam(i, goal.to_bytes(4, "little"))
         self.write.txPacket()
         return t1 - t0, time.perf_counter() - t1, result
+
+
+def ping_times(host: Host, baud: int, n: int) -> tuple[list[float], int]:
+    """Round trips of successful pings to servo 1 (return delay 0: 10 bytes out,
+    14 back), and how many failed."""
+    assert host.port.setBaudRate(baud)
+    out, failed = [], 0
+    for _ in range(n):
+        t0 = time.perf_counter()
+        _, result, _ = host.ph.ping(host.port, IDS[0])
+        if result == host.sdk.COMM_SUCCESS:
+            out.append(time.perf_counter() - t0)
+        else:
+            failed += 1
+    return out, failed
 
 
 def run_config(host: Host, baud: int, rd_us: int, cycles: int, check=(IDS[0], IDS[-1])) -> dict:
@@ -131,6 +151,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rounds", type=int, default=5, help="interleaved rounds over every configuration")
     ap.add_argument("--cycles", type=int, default=200, help="cycles per configuration and round")
+    ap.add_argument("--pings", type=int, default=100, help="single pings per baud rate and round")
     ap.add_argument("--silent-cycles", type=int, default=10, help="cycles with servo 20 silent, per baud rate")
     args = ap.parse_args()
 
@@ -138,7 +159,7 @@ def main():
     configs = [(b, rd) for rd in RETURN_DELAYS_US for b in BAUDS]
     samples = {c: {"read": [], "write": [], "failed": 0, "results": Counter(), "round_medians": [],
                    "late_sum": 0.0, "late_over_1ms": 0, "status_n": 0} for c in configs}
-    silent = {}
+    silent, pings, ping_failed = {}, {b: [] for b in BAUDS}, Counter()
     with tempfile.TemporaryDirectory() as d:
         link = str(Path(d) / "ttyDXL")
         proc = subprocess.Popen([sys.executable, "-m", "palro_sim.dynamixel_chain", "--link", link, "--ids", "1-20"],
@@ -162,6 +183,11 @@ def main():
                     s["late_over_1ms"] += over
                     s["status_n"] += n
                     s["round_medians"].append(float(np.median(np.add(got["read"], got["write"]))))
+                host.set_return_delay(0)
+                for b in BAUDS:
+                    ts, bad = ping_times(host, b, args.pings)
+                    pings[b] += ts
+                    ping_failed[b] += bad
                 print(f"round {rnd + 1}/{args.rounds} done", flush=True)
             command(proc, "silence 20")
             for b in (BAUDS[0], BAUDS[-1]):
@@ -200,6 +226,13 @@ def main():
                     f"{pr['p50'] * 1e3:.2f} / {pw['p50'] * 1e3:.2f} ms | "
                     f"{(pc['p50'] - limit) * 1e3:.2f} ms | {entry['chain_late_mean_us']:.0f} µs | "
                     f"{1 / pc['p50']:.0f} Hz ({1 / pc['p99']:.0f} Hz) | {_failures(s['results'])} |")
+    ping_rows = []
+    for b, ts in pings.items():
+        p = percentiles(ts)
+        wire = (10 + 14) * 10 / b
+        out.setdefault("ping", {})[str(b)] = {"rtt_ms": _ms(p), "wire_ms": wire * 1e3, "failed": ping_failed[b]}
+        ping_rows.append(f"| {b / 1e6:.0f} Mbaud | {wire * 1e6:.0f} µs | {p['p50'] * 1e6:.0f} µs | "
+                         f"{p['p99'] * 1e6:.0f} µs | {ping_failed[b]} |")
     for b, s in silent.items():
         p = percentiles(s["cycle"])
         out["silent"][str(b)] = {"cycle_ms": _ms(p), "failed": s["failed"], "n": len(s["cycle"])}
@@ -228,6 +261,13 @@ The highest control rate is 1 / cycle: the wire's in the limit column, the measu
 |---|---|---|---|---|---|---|---|---|---|
 {chr(10).join(rows)}
 
+One ping (10 bytes out, 14 back, return delay 0), the floor of one turnaround through the SDK, pyserial,
+the pty and the emulator process ({args.rounds} × {args.pings} per row):
+
+| baud | wire | round trip p50 | p99 | failed |
+|---|---|---|---|---|
+{chr(10).join(ping_rows)}
+
 "chain late" is how long after its wire-time due the emulator actually wrote a status packet (its own
 error, mostly waiting for a core); "failed reads" are GroupSyncRead results other than success, by kind.
 
@@ -255,8 +295,9 @@ def cpu_costs(reps: int = 200) -> dict:
     """ms per cycle of the pieces that are not the wire, timed in this process."""
     import dynamixel_sdk as sdk
 
-    from palro_sim.dynamixel_chain import EmulatedChain
+    from palro_sim.dynamixel_bus import ServoBus
     from palro_sim.dynamixel_protocol import Framer, Inst, encode
+    from palro_sim.dynamixel_servo import ServoSpec
 
     ph = sdk.PacketHandler(2.0)
     buf = [0x5A] * BYTES_CYCLE
@@ -264,7 +305,7 @@ def cpu_costs(reps: int = 200) -> dict:
     for _ in range(reps):
         ph.updateCRC(0, buf, BYTES_CYCLE)
     crc = (time.perf_counter() - t0) / reps
-    chain = EmulatedChain(IDS)  # not started: only its packet handling is timed
+    bus = ServoBus([ServoSpec(id=i) for i in IDS], time.monotonic(), 0.05)  # the chain's packet handling alone
     read = Framer().feed(encode(0xFE, Inst.SYNC_READ, bytes([READ_ADDR, 0, READ_LEN, 0, *IDS])))[0]
     write = Framer().feed(encode(0xFE, Inst.SYNC_WRITE, bytes([116, 0, 4, 0]) + b"".join(
         bytes([i]) + (2048).to_bytes(4, "little") for i in IDS)))[0]
@@ -272,10 +313,9 @@ def cpu_costs(reps: int = 200) -> dict:
     for name, pkt in (("chain_sync_read", read), ("chain_sync_write", write)):
         t0 = time.perf_counter()
         for _ in range(reps):
-            chain._out.clear()
-            chain._serve(pkt, time.monotonic(), 1_000_000)
+            bus.out.clear()
+            bus.serve(pkt, time.monotonic(), 1_000_000)
         out[name] = (time.perf_counter() - t0) / reps * 1e3
-    chain.close()
     return out
 
 
