@@ -261,32 +261,40 @@ The highest control rate is 1 / cycle: the wire's in the limit column, the measu
 |---|---|---|---|---|---|---|---|---|---|
 {chr(10).join(rows)}
 
-One ping (10 bytes out, 14 back, return delay 0), the floor of one turnaround through the SDK, pyserial,
-the pty and the emulator process ({args.rounds} × {args.pings} per row):
+"chain late" is how long after its wire-time due the emulator actually wrote a status packet (its own
+error, mostly waiting for a core); "failed reads" are GroupSyncRead results other than success, by kind.
+
+## What the rest of a cycle is
+
+"p50 − limit", measured apart on the same machine: the SDK's Python CRC over the cycle's {BYTES_CYCLE} bytes
+(byte by byte, as it builds and checks every packet) costs {costs['sdk_crc']:.2f} ms; the emulator's handling
+of one 20-servo sync read costs {costs['chain_sync_read']:.2f} ms and of one sync write
+{costs['chain_sync_write']:.2f} ms. The SDK busy-polls pyserial for the whole read, keeping a core busy, so
+on 2 shared cores the emulator process often waits for one ("chain late"). The SDK's LATENCY_TIMER (16 ms)
+only enters its timeouts: it costs nothing while every servo answers.
+
+## One ping
+
+10 bytes out, 14 back, return delay 0: the floor of one turnaround through the SDK, pyserial, the pty and
+the emulator process ({args.rounds} × {args.pings} per row).
 
 | baud | wire | round trip p50 | p99 | failed |
 |---|---|---|---|---|
 {chr(10).join(ping_rows)}
 
-"chain late" is how long after its wire-time due the emulator actually wrote a status packet (its own
-error, mostly waiting for a core); "failed reads" are GroupSyncRead results other than success, by kind.
+## A silent servo
 
-What the rest of a cycle ("p50 − limit") is made of, measured apart on the same machine: the SDK's
-Python per cycle (building and CRC-checking {BYTES_CYCLE} bytes with its byte-by-byte Python CRC) costs
-{costs['sdk_crc']:.2f} ms of CRC alone; the emulator computes one 20-servo sync read in {costs['chain_sync_read']:.2f} ms
-and one sync write in {costs['chain_sync_write']:.2f} ms. The SDK's busy poll of pyserial keeps one core
-busy for the whole read. The SDK's LATENCY_TIMER (16 ms) only enters its timeouts and costs nothing while
-every servo answers.
+Servo 20 never answers (return delay 0): cycle p50 {sl[BAUDS[0]]:.1f} ms at 1 Mbaud, {sl[BAUDS[-1]]:.1f} ms at
+4 Mbaud. The SDK's packet timeout dominates, (11 + 10) × 20 bytes × byte time + 2 × LATENCY_TIMER + 2 ms
+≈ 38 ms at 1 Mbaud and 35 ms at 4 Mbaud, on every cycle until the backend stops asking that servo.
 
-A silent servo (servo 20, return delay 0): cycle p50 {sl[BAUDS[0]]:.1f} ms at 1 Mbaud, {sl[BAUDS[-1]]:.1f} ms at
-4 Mbaud. There the SDK's packet timeout dominates: (11 + 10) × 20 bytes × byte time + 2 × LATENCY_TIMER
-+ 2 ms ≈ 38 ms at 1 Mbaud, 35 ms at 4 Mbaud, on every cycle until the backend drops that servo from the group.
+## Not measured here
 
-Whole run: {fs.get('status_sent', 0)} status packets, mean lateness {fs.get('late_mean_s', float('nan')) * 1e6:.0f} µs,
-max {fs.get('late_max_s', float('nan')) * 1e3:.1f} ms, {fs.get('late_over_1ms', 0)} over 1 ms.
-Not emulated: a USB adapter's own latency (an FTDI-based U2D2 holds received bytes up to its latency timer,
-16 ms by default, 1 ms when set low; USB full speed polls every 1 ms), which on real hardware adds up to about
-a millisecond per turnaround, so a real 4 Mbaud cycle is nearer 2 × 1 ms + wire than the wire alone.
+The whole run sent {fs.get('status_sent', 0)} status packets, {fs.get('late_mean_s', float('nan')) * 1e6:.0f} µs
+late on average (max {fs.get('late_max_s', float('nan')) * 1e3:.1f} ms, {fs.get('late_over_1ms', 0)} over 1 ms).
+A USB serial adapter's own latency is not emulated: an FTDI-based one (the U2D2) holds received bytes for up
+to its latency timer, 16 ms by default and 1 ms when set low, so on hardware each turnaround can cost up to
+that much more than here.
 """
     write_results("dxl_bus", out, md)
 
