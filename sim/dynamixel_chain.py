@@ -33,6 +33,20 @@ the port is set to; Baud Rate (8) is stored, not enforced.
 Faults are injected from the owning process (`silence`, `corrupt`,
 `hardware_error`, `force_present`, `unplug`/`replug`), or from another one
 through the standalone entry's stdin (see `main`).
+
+    with EmulatedChain(range(1, 21), link=tmp / "ttyDXL") as chain:  # ServoSpecs for more control
+        port = dynamixel_sdk.PortHandler(chain.path)                  # any standard baud rate
+        ...
+        chain.move_by_hand(5, 3000)      # only while servo 5's torque is off
+        chain.silence(7)                 # servo 7 stops answering; silence(7, False) heals
+        chain.servo(5).present_ticks, chain.stats.packets
+
+    python -m palro_sim.dynamixel_chain --link ./ttyDXL --ids 1-20   # prints the path; SIGINT/SIGTERM stop it
+
+In one process with a host that busy-polls (the SDK does), the device thread
+waits for the GIL up to the switch interval (5 ms) at each wake-up; tests lower
+it (`sys.setswitchinterval(1e-4)`), and timing measurements run the chain as
+its own process.
 """
 
 from __future__ import annotations
