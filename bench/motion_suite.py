@@ -375,11 +375,23 @@ def check_limits(x: np.ndarray, use: float = RANGE_USE) -> list[str]:
 
 
 # -- variants (a take the user repeats: a little noisy, faster or slower, bigger or smaller) --
-def variants(x: np.ndarray, seed: int = 0, noise_rad: float = 0.01) -> dict[str, np.ndarray]:
-    """The suite's variants of a (T, 20) radian motion: noise, ±10 % time warp, ±10 % amplitude."""
+def variants(x: np.ndarray, seed: int = 0, noise_rad: float = 0.01, warp: float = 0.1) -> dict[str, np.ndarray]:
+    """The suite's variants of a (T, 20) radian motion: noise, ±`warp` time warp (10 %; the scale
+    bench uses issue 28's 15 %), ±10 % amplitude."""
     rng = np.random.default_rng(seed)
-    return {"noise": x + rng.normal(0.0, noise_rad, x.shape), "warp_0.9": time_warp(x, 0.9),
-            "warp_1.1": time_warp(x, 1.1), "amp_0.9": amplitude(x, 0.9), "amp_1.1": amplitude(x, 1.1)}
+    return {"noise": x + rng.normal(0.0, noise_rad, x.shape), f"warp_{1 - warp:g}": time_warp(x, 1 - warp),
+            f"warp_{1 + warp:g}": time_warp(x, 1 + warp), "amp_0.9": amplitude(x, 0.9), "amp_1.1": amplitude(x, 1.1)}
+
+
+def choreo_toml(name: str, every_s: float = 0.1) -> str:
+    """A suite motion as a keyframe choreography (`palro teach record NAME --choreo FILE`): every
+    joint at every `every_s` of the motion, so the robot plays it as the suite defines it and the
+    recorder records what the robot really did (issue 28's teach-to-play bench)."""
+    t, x = gesture(name, 1.0 / every_s)
+    lines = [f'name = "{name}"', f"duration = {float(t[-1]):.3f}", ""]
+    for ti, row in zip(t[1:], x[1:]):  # the robot starts from where it is; the first keyframe is at every_s
+        lines += ["[[keyframe]]", f"t = {float(ti):.3f}"] + [f"{n} = {float(v):.5f}" for n, v in zip(NAMES, row)] + [""]
+    return "\n".join(lines)
 
 
 def write_csvs(out: Path) -> list[Path]:

@@ -42,6 +42,7 @@ class Recognition:
     error: float  # one-step prediction RMSE (scaled units) with the inferred PB
     distances: dict  # {name: PB distance}
     motion_mismatch: float = float("nan")  # motion_mismatch() against the named primitive's take
+    speed: float = 1.0  # gru: the replay speed (REC_SPEEDS) at which the named PB predicted the window best
     hold_ratio: float = float("nan")  # gru: that error's SSE over the SSE of "the pose stays as it is"
 
 
@@ -70,50 +71,71 @@ def variants(x: np.ndarray, rng: np.random.Generator, noise=0.01, warps=(0.85, 1
 # so the one-step error stays, as for the Elman cell.
 REC_R = 1.0
 
+# Speeds at which a window is replayed (time_warp factors) before the learned PBs score it: the
+# inverses of a take shown 15 % slower, 7.5 % slower, as taught, 7.5 % and 15 % faster. Why
+# (issue 28): a time-warped oscillation is predicted one step ahead best by whichever primitive
+# extrapolates smooth motion best (one catch-all primitive named most warped copies at K = 16-32);
+# replayed at its own speed, the window is the take again and its own PB predicts it best.
+REC_SPEEDS = (1 / 1.15, 1 / 1.075, 1.0, 1 / 0.925, 1 / 0.85)
 
-def _grid(P: int, n: int, dt, dev) -> torch.Tensor:
-    """(n^P, P) points of a regular grid over the PB output square (P <= 2), else 64 uniform random points."""
-    if P <= 2:
-        axis = torch.linspace(0.03, 0.97, n, dtype=dt, device=dev)
-        return torch.cartesian_prod(*([axis] * P)).reshape(-1, P)
-    g = torch.Generator().manual_seed(0)
-    return torch.rand(64, P, generator=g, dtype=dt).to(dev) * 0.94 + 0.03  # the learned PBs are scored too
+
+def _scoring_model(tm, dtype=torch.float32):
+    """The network in float32 for scoring (issue 28: half the cost of the float64 gemms; recognition
+    only ranks errors, which float32 keeps: checked against float64 in tests/test_recognize_fast.py).
+    Made once per trained model and kept on it."""
+    if dtype == next(tm.model.parameters()).dtype:
+        return tm.model
+    m = getattr(tm, "_score_model", None)
+    if m is None or m[0] is not tm.model or m[1] != dtype:
+        f32 = gru.GRUPB(tm.cfg).to(dtype)
+        f32.load_state_dict({k: v.detach().to(dtype) for k, v in tm.model.state_dict().items()})
+        m = (tm.model, dtype, f32)
+        tm._score_model = m
+    return m[2]
+
+
+def _replayed(x: np.ndarray, speeds) -> tuple[np.ndarray, np.ndarray]:
+    """The window x (T,N) replayed at each speed, zero-padded at the end: (V,Tmax,N) and the
+    number of real frames of each (V,)."""
+    ws = [x if s == 1.0 else time_warp(x, s) for s in speeds]
+    T = max(len(w) for w in ws)
+    out = np.zeros((len(ws), T, x.shape[1]))
+    for i, w in enumerate(ws):
+        out[i, : len(w)] = w
+        out[i, len(w):] = w[-1]  # held last pose: causal network, masked steps, never scored
+    return out, np.array([len(w) for w in ws])
 
 
 @torch.no_grad()
-def _infer_gru(tm, X: torch.Tensor, burn: int):
-    """Batched search for the GRU cell (no gradient): score the K learned PBs and a 9×9 grid
-    (P = 2; 64 random points for more PB nodes) in one teacher-forced pass, then refine around the best on
-    two finer grids (5×5 for P = 2, 3^P above). Three
-    passes in all, whatever K is (issue 9: <= 100 ms per 100-step window).
-    Returns (PB output (P,), its one-step SSE, the SSE of each learned PB (K,))."""
-    model, P = tm.model, tm.cfg.n_pb
-    dt, dev = X.dtype, X.device
-    learned = tm.pb.to(dev, dt)
-    cand = torch.cat([learned, _grid(P, 9, dt, dev)])
-    sse = gru.one_step_sse(model, X, cand, burn, REC_R)
-    sse_learned = sse[: len(learned)].clone()
-    k = int(torch.argmin(sse))
-    best, best_sse = cand[k], float(sse[k])
-    step = 0.94 / 8
-    offs = torch.linspace(-1, 1, 5 if P <= 2 else 3, dtype=dt, device=dev)  # 25 or 3^P candidates a pass
-    for _ in range(2):
-        cand = (best + torch.cartesian_prod(*([offs * step] * P)).reshape(-1, P)).clamp(1e-3, 1 - 1e-3)
-        sse = gru.one_step_sse(model, X, cand, burn, REC_R)
-        k = int(torch.argmin(sse))
-        if float(sse[k]) < best_sse:
-            best, best_sse = cand[k], float(sse[k])
-        step /= 2.5
-    return best.cpu().numpy(), best_sse, sse_learned.cpu().numpy()
+def _score_learned(tm, x: np.ndarray, burn: int, speeds=REC_SPEEDS, dtype=torch.float32) -> tuple[np.ndarray, np.ndarray]:
+    """Mean one-step squared error per predicted step (summed over joints) of every learned PB
+    on the window x (T,N scaled) replayed at every speed, in one batched teacher-forced pass
+    (eq. (7) with r = REC_R): returns (K,) the best over speeds and (K,) the speed it was at."""
+    model = _scoring_model(tm, dtype)
+    K, V = len(tm.names), len(speeds)
+    Xv, n = _replayed(np.asarray(x, dtype=np.float64), speeds)
+    X = torch.as_tensor(Xv, dtype=dtype)  # (V,T,N)
+    Xb = X.repeat(K, 1, 1)  # (K*V,T,N): candidate k*V + v is PB k on the window at speed v
+    pbo = tm.pb.to(dtype).repeat_interleave(V, 0)  # (K*V,P)
+    W4x, W4h, bias, Wo, bo, h0 = gru.effective(model, pbo)
+    Y = gru.forward(W4x, W4h, bias, Wo, bo, h0, Xb, REC_R)[4]  # (S,K*V,N)
+    e = Y - Xb.transpose(0, 1)[1:]
+    S = e.shape[0]
+    t = torch.arange(S)[:, None]
+    valid = ((t >= burn) & (t < torch.as_tensor(n - 1).repeat(K)[None, :])).to(e.dtype)  # (S,K*V)
+    mse = ((e * e).sum(2) * valid).sum(0) / valid.sum(0).clamp(min=1)  # (K*V,)
+    mse = mse.reshape(K, V).double().numpy()
+    best = mse.argmin(1)
+    return mse[np.arange(K), best], np.asarray(speeds)[best]
 
 
-def _hold_ratio(X: torch.Tensor, burn: int, sse: float) -> float:
+def _hold_ratio(X: torch.Tensor, burn: int, mse: float) -> float:
     """The network's one-step SSE on a window over that of predicting "no motion" (x(t+1) = x(t)).
     A taught motion is predicted far better than by holding still; a motion the network does not
     know is not, even when a poorly learned, nearly still primitive matches its PB (issue 9) —
     but neither is a window on a taught pose being held, so it is a diagnostic only."""
-    hold = float(((X[1:] - X[:-1])[burn:] ** 2).sum())
-    return sse / max(hold, 1e-12)
+    hold = float(((X[1:] - X[:-1])[burn:] ** 2).sum(1).mean())  # per step, as mse
+    return mse / max(hold, 1e-12)
 
 
 # Floor (scaled units: 1 % of a joint's range, the fidelity report's "moving" cut) under the
@@ -170,9 +192,10 @@ def infer_pb(tm, window, iters: int | None = None) -> tuple[np.ndarray, float]:
     X, burn = _window(tm, window)
     T = X.shape[0]
     dt, dev = X.dtype, X.device
-    if cfg.cell == "gru":
-        pb, sse, _ = _infer_gru(tm, X, burn)
-        return pb, math.sqrt(sse / ((T - 1 - burn) * cfg.n_in))
+    if cfg.cell == "gru":  # the learned PB that predicts the window best, at its best speed
+        mse, _ = _score_learned(tm, X.cpu().numpy(), burn)
+        k = int(np.argmin(mse))
+        return tm.pb[k].cpu().numpy(), math.sqrt(mse[k] / cfg.n_in)
     # starting points in u space: the learned PBs (inverse of eq.(1)), the centre, random ones
     pb = tm.pb.to(dev, dt).clamp(1e-4, 1 - 1e-4)
     starts = [torch.logit(pb) / cfg.alpha_pb, torch.zeros(1, cfg.n_pb, dtype=dt, device=dev)]
@@ -218,16 +241,18 @@ def recognize(tm, window, raw: bool = False, full_names=None) -> Recognition:
     cal = tm.calibration
     pb_thr = cal.get("pb_threshold", math.inf)
     err_thr = cal.get("err_threshold", math.inf)
+    speed = 1.0
     if tm.cfg.cell == "gru":
         X, burn = _window(tm, x)
-        pb, sse, sse_k = _infer_gru(tm, X, burn)
-        err = math.sqrt(sse / ((X.shape[0] - 1 - burn) * tm.cfg.n_in))
-        hold = _hold_ratio(X, burn, sse)
+        mse_k, speed_k = _score_learned(tm, x, burn)  # (K,) each learned PB at its best replay speed
+        k = int(np.argmin(mse_k))  # the learned primitive that predicts the window best
+        pb, speed = learned[k], float(speed_k[k])
+        err = math.sqrt(mse_k[k] / tm.cfg.n_in)
+        hold = _hold_ratio(X, burn, float(mse_k[k]))
         d = np.linalg.norm(learned - pb[None], axis=1)  # (K,)
-        k = int(np.argmin(sse_k))  # the learned primitive that predicts the window best
         # tempered likelihood ratio over the learned PBs: two that predict the window about
         # equally well share the confidence (calibrated on the training takes' variants)
-        w = np.exp(-(sse_k - sse_k[k]) / max(cal.get("sse_temperature", 1.0), 1e-12))
+        w = np.exp(-(mse_k - mse_k[k]) / max(cal.get("mse_temperature", cal.get("sse_temperature", 1.0)), 1e-12))
     else:
         pb, err = infer_pb(tm, x)
         d = np.linalg.norm(learned - pb[None], axis=1)  # (K,)
@@ -243,7 +268,7 @@ def recognize(tm, window, raw: bool = False, full_names=None) -> Recognition:
     # predicted as well by holding still, so a live window on its hold was refused (measured)
     return Recognition(name=tm.names[k] if ok else "unknown", nearest=tm.names[k], confidence=conf if ok else 0.0,
                        pb=pb, pb_distance=float(d[k]), error=err, distances=dict(zip(tm.names, d.tolist())),
-                       hold_ratio=hold, motion_mismatch=motion)
+                       hold_ratio=hold, motion_mismatch=motion, speed=speed)
 
 
 def calibrate(tm, takes, seed: int = 0, noise: float = 0.01) -> dict:
@@ -255,11 +280,12 @@ def calibrate(tm, takes, seed: int = 0, noise: float = 0.01) -> dict:
         for v in [x] + variants(x, rng, noise=noise):
             if tm.cfg.cell == "gru":
                 X, burn = _window(tm, v)
-                pb, sse, sse_k = _infer_gru(tm, X, burn)
-                err = math.sqrt(sse / ((X.shape[0] - 1 - burn) * tm.cfg.n_in))
-                own_sse.append(float(sse_k[k]))
-                holds.append(_hold_ratio(X, burn, sse))
-                confused += int(np.argmin(sse_k)) != k
+                mse_k, _ = _score_learned(tm, v, burn)
+                best = int(np.argmin(mse_k))
+                pb, err = learned[best], math.sqrt(mse_k[best] / tm.cfg.n_in)
+                own_sse.append(float(mse_k[k]))
+                holds.append(_hold_ratio(X, burn, float(mse_k[best])))
+                confused += best != k
             else:
                 pb, err = infer_pb(tm, v)
             dists.append(float(np.linalg.norm(learned[k] - pb)))
@@ -274,8 +300,8 @@ def calibrate(tm, takes, seed: int = 0, noise: float = 0.01) -> dict:
         "sigma": max(gap / 4, 1e-3),  # softmax width: a PB half-way between two learned ones gets ~0.5
         "cal_noise": noise, "min_pb_gap": float(gap),
         "cal_max_pb_dist": max(dists), "cal_max_err": max(errs),
-        # gru: softmax temperature of the one-step SSE of the learned PBs (the median own fit)
-        **({"sse_temperature": float(np.median(own_sse)), "hold_threshold": m * max(holds)} if own_sse else {}),
+        # gru: softmax temperature of the one-step error per step of the learned PBs (the median own fit)
+        **({"mse_temperature": float(np.median(own_sse)), "hold_threshold": m * max(holds)} if own_sse else {}),
         "cal_confusions": float(confused),
         # a window whose joints move unlike any stretch of the named take is refused (issue 9)
         **({"motion_threshold": m * max(motions), "cal_max_motion": max(motions)} if tm.takes is not None else {}),  # calibration variants named as another primitive (gru)
