@@ -17,7 +17,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import click
 import typer.main
 from mkdocs.structure.files import File
 
@@ -36,7 +35,7 @@ def _param_rows(params) -> list[str]:
     for p in params:
         if getattr(p, "hidden", False) or p.name == "help":
             continue
-        if isinstance(p, click.Argument):
+        if p.param_type_name == "argument":
             name = f"`{p.name}`" + ("…" if p.nargs == -1 else "")
         else:
             name = ", ".join(f"`{o}`" for o in [*p.opts, *p.secondary_opts])
@@ -53,14 +52,24 @@ def _table(params) -> list[str]:
     return ["| argument or option | default | environment | what |", "|---|---|---|---|", *rows] if rows else []
 
 
-def _commands(group: click.Group, path: list[str]):
-    ctx = click.Context(group, info_name=" ".join(path))
+def _is_group(cmd) -> bool:
+    # typer builds its commands on its own copy of click (typer._click), so
+    # they are told apart by what they do, not by click's classes.
+    return hasattr(cmd, "list_commands")
+
+
+def _context(cmd, path: list[str]):
+    return cmd.context_class(cmd, info_name=" ".join(path))
+
+
+def _commands(group, path: list[str]):
+    ctx = _context(group, path)
     for name in group.list_commands(ctx):
         cmd = group.get_command(ctx, name)
         if cmd is None or cmd.hidden:
             continue
         yield path + [name], cmd
-        if isinstance(cmd, click.Group):
+        if _is_group(cmd):
             yield from _commands(cmd, path + [name])
 
 
@@ -85,9 +94,9 @@ def cli_reference() -> str:
         out += [f"{level} `{' '.join(path)}`", ""]
         if cmd.help:
             out += [cmd.help.strip().split("\b")[0].strip(), ""]
-        ctx = click.Context(cmd, info_name=" ".join(path))
+        ctx = _context(cmd, path)
         out += ["```", " ".join([" ".join(path), *cmd.collect_usage_pieces(ctx)]), "```", ""]
-        if isinstance(cmd, click.Group):
+        if _is_group(cmd):
             subs = [n for n in cmd.list_commands(ctx) if not cmd.get_command(ctx, n).hidden]
             out += ["Commands: " + ", ".join(f"`{n}`" for n in subs), ""]
             continue
