@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 import struct
 from dataclasses import dataclass
+from functools import partial
 
 from palro_sim.dynamixel_protocol import Err
 
@@ -123,6 +124,8 @@ for _name, _it in TABLE.items():
 _FORMATS = {(1, False): "B", (2, False): "H", (4, False): "I", (1, True): "b", (2, True): "h", (4, True): "i"}
 _CODEC = {name: (struct.Struct("<" + _FORMATS[it.size, it.signed]), it.address, (1 << (8 * it.size)) - 1)
           for name, it in TABLE.items()}
+# name -> a reader of the item from the table's bytes (one call, no lookups).
+_READ = {name: partial(st.unpack_from, offset=address) for name, (st, address, _) in _CODEC.items()}
 # The items `refresh` computes, packed at once: they must be contiguous in the table.
 PRESENT_BLOCK = ("Realtime_Tick", "Moving", "Moving_Status", "Present_PWM", "Present_Current", "Present_Velocity",
                  "Present_Position", "Velocity_Trajectory", "Position_Trajectory")
@@ -176,8 +179,7 @@ class EmulatedServo:
 
     # --- the table -------------------------------------------------------
     def get(self, name: str) -> int:
-        st, address, _ = _CODEC[name]
-        return st.unpack_from(self.mem, address)[0]
+        return _READ[name](self.mem)[0]
 
     def set(self, name: str, value: int):
         st, address, mask = _CODEC[name]

@@ -160,9 +160,9 @@ def sdk(monkeypatch):
     sdk = pytest.importorskip("dynamixel_sdk")
     # The SDK gives up on a status packet after 2 x LATENCY_TIMER (16 ms) + 2 ms
     # plus the bytes' time. A loaded 2-core CI machine can keep the emulator's
-    # thread off a core that long; 50 makes it 102 ms. Nothing else changes,
+    # thread off a core that long; 100 makes it 202 ms. Nothing else changes,
     # and the tests that expect a timeout still get one, later.
-    monkeypatch.setattr(sdk.port_handler, "LATENCY_TIMER", 50)
+    monkeypatch.setattr(sdk.port_handler, "LATENCY_TIMER", 100)
     return sdk
 
 
@@ -185,7 +185,7 @@ class Bus:
         assert self.port.openPort() and self.port.setBaudRate(baud)
         self.ph = sdk.PacketHandler(2.0)
 
-    def raw(self, packet: bytes, wait_ms: float = 60.0):
+    def raw(self, packet: bytes, wait_ms: float = 200.0):
         """Send bytes as they are; the status packet the SDK cuts, and its result."""
         self.port.clearPort()
         self.port.writePort(packet)
@@ -411,22 +411,24 @@ def test_a_bit_outside_shutdown_alerts_but_keeps_the_torque(bus, sdk, chain):
 
 
 def test_the_servo_moves_first_order_within_its_velocity_limit(bus, sdk, chain):
+    # Velocity Limit 50 (781 ticks/s): the 952-tick move spends over a second on
+    # its capped ramp, so the reads below land on it even on a loaded machine.
+    assert bus.ph.write4ByteTxRx(bus.port, 1, 44, 50) == (sdk.COMM_SUCCESS, 0)
     assert bus.ph.write1ByteTxRx(bus.port, 1, 64, 1) == (sdk.COMM_SUCCESS, 0)
     t0 = time.monotonic()
-    assert bus.ph.write4ByteTxRx(bus.port, 1, 116, 4000) == (sdk.COMM_SUCCESS, 0)
-    vmax = 200 * TICKS_PER_S_PER_UNIT  # ticks/s, the default Velocity Limit
-    time.sleep(0.2)
+    assert bus.ph.write4ByteTxRx(bus.port, 1, 116, 3000) == (sdk.COMM_SUCCESS, 0)
+    vmax = 50 * TICKS_PER_S_PER_UNIT
+    time.sleep(0.1)
     pos, result, _ = bus.ph.read4ByteTxRx(bus.port, 1, 132)
     elapsed = time.monotonic() - t0
     assert result == sdk.COMM_SUCCESS
     assert 2048 < pos <= 2048 + vmax * elapsed + 1  # never faster than the limit
-    vel, _, _ = bus.ph.read4ByteTxRx(bus.port, 1, 128)
-    assert vel == 200  # on the capped ramp: at the limit, in 0.229 rpm units
+    assert bus.ph.read4ByteTxRx(bus.port, 1, 128)[:2] == (50, sdk.COMM_SUCCESS)  # at the limit, 0.229 rpm units
     cur, _, _ = bus.ph.read2ByteTxRx(bus.port, 1, 126)
-    assert 0 < cur <= 1193
+    assert 0 < cur <= 1193  # pushing toward the goal
     assert bus.ph.read1ByteTxRx(bus.port, 1, 122)[0] == 1  # Moving
-    time.sleep((4000 - 2048) / vmax + 0.4 - 0.2)
-    assert abs(bus.ph.read4ByteTxRx(bus.port, 1, 132)[0] - 4000) <= 2
+    time.sleep(max(0.0, t0 + (3000 - 2048) / vmax + 0.4 - time.monotonic()))
+    assert abs(bus.ph.read4ByteTxRx(bus.port, 1, 132)[0] - 3000) <= 2
     assert bus.ph.read1ByteTxRx(bus.port, 1, 122)[0] == 0
 
 
