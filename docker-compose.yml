@@ -12,6 +12,12 @@
 #   docker-compose --profile voice up -d      # also the listener, with the host's /dev/snd
 #   docker-compose --profile view up -d       # also the live 3D view (`palro view`), port 9090
 #
+# Priorities (docs/realtime.md): the robot asks for a real-time policy itself
+# and the router and the generator for a lower one, which needs SYS_NICE
+# (cap_add below; refused, they say so in their log and run at the default);
+# the trainer and the viewer run nicer; cpu_shares weigh the containers the
+# same way when the host's cores are contended.
+#
 # Environment: PALRO_ROBOT (r1), PALRO_REPORTS (./compose-report),
 # PALRO_BASE / PALRO_TORCH_INDEX (build arguments, see the Dockerfile),
 # PALRO_HEALTH_INTERVAL (30s); with docker/compose.host.yml also PALRO_PORT
@@ -54,6 +60,13 @@ services:
     # Not published: on the bridge network the stack is reached through the
     # cli container; docker/compose.host.yml puts the router on the host.
     command: ["router", "--listen", "tcp/0.0.0.0:7447"]
+    # It relays every target: SCHED_FIFO 10 (below the robot's), else nice -5.
+    environment:
+      <<: *env
+      PALRO_RT_PRIORITY: "10"
+      PALRO_NICE: "-5"
+    cap_add: [SYS_NICE]
+    cpu_shares: 2048
     healthcheck:
       <<: *health
       test: ["CMD", "python", "-m", "palro_cli.health_cmds", "-q", "router"]
@@ -61,6 +74,9 @@ services:
   sim:
     <<: *palro
     command: ["sim"]
+    # The control loop asks for SCHED_FIFO 20 (`palro sim --rt-priority`).
+    cap_add: [SYS_NICE]
+    cpu_shares: 4096
     healthcheck:
       <<: *health
       test: ["CMD", "python", "-m", "palro_cli.health_cmds", "-q", "sim"]
@@ -77,6 +93,11 @@ services:
   trainer:
     <<: *palro
     command: ["trainer"]
+    # Work that can wait: what the robot leaves idle.
+    environment:
+      <<: *env
+      PALRO_NICE: "10"
+    cpu_shares: 256
     volumes:
       - models:/data
     healthcheck:
@@ -86,6 +107,13 @@ services:
   generator:
     <<: *palro
     command: ["generator", "--rate", "50"]
+    # It makes the robot's targets: SCHED_FIFO 10, else nice -5.
+    environment:
+      <<: *env
+      PALRO_RT_PRIORITY: "10"
+      PALRO_NICE: "-5"
+    cap_add: [SYS_NICE]
+    cpu_shares: 2048
     healthcheck:
       <<: *health
       test: ["CMD", "python", "-m", "palro_cli.health_cmds", "-q", "generator"]
@@ -124,6 +152,8 @@ services:
     environment:
       <<: *env
       PALRO_VIEW_HOST: ${PALRO_VIEW_HOST:-localhost}
+      PALRO_NICE: "10"
+    cpu_shares: 256
     ports:
       - "${PALRO_VIEW_PORT:-9090}:9090"
       - "${PALRO_VIEW_GRPC_PORT:-9876}:9876"

@@ -22,10 +22,9 @@ shared 2-core machine falls on every case alike:
   process (bench/load.py's clients);
 - viewer: `palro view` following the robot, and renders of 640x480 asked
   back to back (as a page showing the camera would);
-- all: the three at once.
-
-Before the rounds and after them the same training runs with the robot
-stopped ("training alone"), for the trainer's pace without the robot.
+- all: the three at once;
+- training alone: the same training with the robot stopped (it is started
+  again after the round), for the trainer's pace without the robot.
 
 Per round (after `--settle` s, `--seconds` s measured): from the probe, the
 state rate and jitter (|interval − 10 ms| between consecutive states, from
@@ -53,9 +52,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "bench" / "results"
 ROBOT = "r1"
-CASES = ("alone", "training", "clients", "viewer", "all")
+CASES = ("alone", "training", "clients", "viewer", "all", "training alone")
 LOADS = {"alone": (), "training": ("training",), "clients": ("clients",), "viewer": ("viewer",),
-         "all": ("training", "clients", "viewer")}
+         "all": ("training", "clients", "viewer"), "training alone": ("training", "no robot")}
 GOALS = {"latency_p99_us": 2000.0, "jitter_p99_us": 1000.0, "training_slowdown": 0.25}
 N_CLIENTS = 50
 K_TAKES = 16
@@ -149,7 +148,11 @@ def probe_main(endpoint: str, bindings: str, robot: str) -> int:
         first = None
         for line in sys.stdin:
             cmd = line.strip()
-            if cmd == "mark":
+            if cmd == "follow":  # the robot was restarted: it starts in hold
+                rep = list(session.get(f"palro/{robot}/mode/set", timeout=5, encoding=enc + "ModeRequest",
+                                       payload=pb.ModeRequest(mode=pb.MODE_FOLLOW).SerializeToString()))
+                print("ok" if rep and rep[0].ok is not None else "refused", flush=True)
+            elif cmd == "mark":
                 with lock:
                     states.clear()
                     send_late_us.clear()
@@ -389,23 +392,15 @@ def run(a) -> dict:
             takes = put_takes(s)
             training = Training(s, takes)
 
-            def train_alone() -> float:
-                """The job's pace with the robot stopped (it needs the robot to start)."""
-                nonlocal sim
-                training.start()
+            def stop_robot() -> None:
                 stop_processes([("sim", sim)])
                 stack.procs[:] = [(n, p) for n, p in stack.procs if p is not sim]
-                time.sleep(a.settle)
-                training.mark()
-                time.sleep(a.seconds)
-                pace = training.pace()
-                training.stop()
-                sim = stack.start(*sim_args, name="sim")
-                stack.wait_alive(s, ["sim"])
-                print(f"training alone: {pace:.1f} it/s  load {os.getloadavg()[0]:.1f}", flush=True)
-                return pace
 
-            alone.append(train_alone())
+            def start_robot():
+                p = stack.start(*sim_args, name="sim")
+                stack.wait_alive(s, ["sim"])
+                return p
+
             viewer = Viewer(stack, tmp / "logs", s)
             probe = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--probe", stack.endpoint,
                                       "--bindings", str(bindings)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
@@ -422,7 +417,28 @@ def run(a) -> dict:
                     for k, case in enumerate(c for o in order for c in o):
                         loads = LOADS[case]
                         if "training" in loads:
-                            training.start()
+                            training.start()  # it needs the robot (its limits) to start
+                        if "no robot" in loads:
+                            m0 = machine_cpu()
+                            stop_robot()
+                            time.sleep(a.settle)
+                            training.mark()
+                            time.sleep(a.seconds)
+                            pace = training.pace()
+                            m1 = machine_cpu()
+                            training.stop()
+                            sim = start_robot()
+                            probe.stdin.write("follow\n")
+                            probe.stdin.flush()
+                            if probe.stdout.readline().strip() != "ok":
+                                raise RuntimeError("the restarted robot refused follow")
+                            alone.append(pace)
+                            rounds.append({"round": k + 1, "case": case, "training_it_s": pace,
+                                           "loadavg_1min": os.getloadavg()[0],
+                                           "machine_cpu": (m1[0] - m0[0]) / max(1, m1[1] - m0[1])})
+                            print(f"round {k + 1:2d} {case}: train {pace:.1f} it/s  load "
+                                  f"{os.getloadavg()[0]:.1f}", flush=True)
+                            continue
                         active = clients.go(N_CLIENTS) if "clients" in loads else []
                         if "viewer" in loads:
                             viewer.start()
@@ -463,11 +479,70 @@ def run(a) -> dict:
                 except (BrokenPipeError, subprocess.TimeoutExpired):
                     probe.kill()
                 viewer.stop()
-            alone.append(train_alone())
             training.close()
     return {"priorities": not a.no_priorities, "settle_s": a.settle, "seconds": a.seconds, "order": order,
             "rounds": rounds, "training_alone_it_s": alone, "cpus": os.cpu_count(),
             "when": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+
+
+# -- the soak: bench/soak.py's whole stack, the robot's holds and overruns counted ----------
+
+def soak(minutes: float, out: Path) -> int:
+    """bench/soak.py (the whole stack working: a model training, the
+    coordinator learning with the simulated instructor, takes recorded back
+    to back, the listener fed speech, five watchers) for `minutes`, with its
+    watch also counting, from the robot's status, the watchdog holds and the
+    control loop's overruns per interval."""
+    sys.path.insert(0, str(ROOT / "bench"))
+    import soak as soakmod
+
+    class Watch(soakmod.Watch):
+        def __init__(self, session):
+            self.first = self.last = None
+            self.holding = 0
+            super().__init__(session)
+
+        def _on_status(self, msg) -> None:
+            super()._on_status(msg)
+            with self.lock:
+                self.first = self.first or msg
+                self.last = msg
+                self.holding += bool(msg.watchdog_holding and msg.mode == 2)
+
+        def take(self) -> dict:
+            row = super().take()
+            with self.lock:
+                first, last, holding = self.first, self.last, self.holding
+                self.first, self.holding = last, 0
+            row["watchdog_holds"] = int(last.watchdog_holds - first.watchdog_holds) if last else -1
+            row["loop_overruns"] = int(last.loop_overruns - first.loop_overruns) if last else -1
+            row["loop_late_max_us"] = last.loop_late_max_us if last else 0.0
+            row["statuses_holding"] = holding
+            row["scheduling"] = last.scheduling if last else ""
+            row["loadavg_1min"] = os.getloadavg()[0]
+            return row
+
+    soakmod.Watch = Watch
+    sys.argv = ["soak.py", "--minutes", str(minutes), "--interval", "30", "--take-s", "30", "--out", str(out)]
+    code = soakmod.main()
+    r = json.loads(out.with_suffix(".json").read_text())
+    samples = r["samples"][1:]  # the first interval holds the robot's start and the first follow
+    holds = sum(x["watchdog_holds"] for x in samples)
+    lines = ["", "## The robot's timing over the soak (bench/bench_realtime.py --soak)", "",
+             f"Watchdog holds (RobotStatus.watchdog_holds, each interval after the first): **{holds}**; control "
+             f"loop overruns: {sum(x['loop_overruns'] for x in samples)}; the robot's scheduling: "
+             f"`{samples[-1]['scheduling'] if samples else '?'}`. A hold here is the coordinator's trials ending "
+             "as well as targets lost to load: the generator stops streaming between two primitives for longer "
+             "than the watchdog time whenever a trial waits for its reward, so holds are reported with the "
+             "intervals in which they fell.", "",
+             "| t s | holds | overruns | loop late max µs | latency p99 µs | state Hz | lost | load |",
+             "|---|---|---|---|---|---|---|---|"]
+    for x in r["samples"]:
+        lines.append(f"| {x['t_s']:.0f} | {x['watchdog_holds']} | {x['loop_overruns']} | {x['loop_late_max_us']:.0f} | "
+                     f"{x['latency_p99_us']:.0f} | {x['state_rate_hz']:.1f} | {x['states_lost']} | "
+                     f"{x['loadavg_1min']:.1f} |")
+    out.write_text(out.read_text() + "\n".join(lines) + "\n")
+    return code
 
 
 # -- the verdict ------------------------------------------------------------------------
@@ -482,6 +557,8 @@ def verdict(r: dict) -> tuple[list[dict], list[tuple[str, bool, str]]]:
     cases, checks = [], []
     for case in CASES:
         rows = by.get(case, [])
+        if "no robot" in LOADS[case]:
+            continue
         if not rows:
             continue
         c = {"case": case, "rounds": len(rows),
@@ -540,8 +617,10 @@ def markdown(r: dict, cases: list[dict], checks: list) -> str:
         "|---|---|---|",
     ]
     lines += [f"| {g} | {'yes' if ok else '**no**'} | {m} |" for g, ok, m in checks]
-    lines += ["", f"Training alone (the robot stopped), before and after the rounds: "
-              + ", ".join(f"{x:.1f}" for x in r["training_alone_it_s"]) + " iterations/s.", "",
+    lines += ["", "Training alone (the robot stopped), its rounds in the order run: "
+              + ", ".join(f"{x:.1f}" for x in r["training_alone_it_s"]) + " iterations/s (load "
+              + ", ".join(f"{x['loadavg_1min']:.1f}" for x in r["rounds"] if x["case"] == "training alone")
+              + ").", "",
               "Per case (worst round; counts summed over its rounds):", "",
               "| case | rounds | latency p50 µs | latency p99 µs | jitter p99 µs | worst gap ms | lost | overruns | "
               "holds | loop late max µs | training it/s | queries answered/sent | renders | load avg | machine CPU |",
@@ -565,13 +644,17 @@ def markdown(r: dict, cases: list[dict], checks: list) -> str:
               "load | machine CPU |",
               "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for x in r["rounds"]:
+        if x["case"] == "training alone":
+            lines.append(f"| {x['round']} | {x['case']} | — | — | — | — | — | — | — | — | — | — | — | "
+                         f"{x['training_it_s']:.1f} | {x['loadavg_1min']:.1f} | {x['machine_cpu']:.0%} |")
+            continue
         lines.append(
             f"| {x['round']} | {x['case']} | {x['state_rate_hz']:.2f} | {x['jitter_p50_us']:.0f} | "
             f"{x['jitter_p99_us']:.0f} | {x['worst_gap_ms']:.1f} | {x['states_lost']} | {x['latency_p50_us']:.0f} | "
             f"{x['latency_p99_us']:.0f} | {x['overruns']} | {x['watchdog_holds']} | {x['loop_late_p99_us']:.0f} | "
             f"{x['send_late_p99_us']:.0f} | " + (f"{x['training_it_s']:.1f}" if x["training_it_s"] else "—")
             + f" | {x['loadavg_1min']:.1f} | {x['machine_cpu']:.0%} |")
-    sched = sorted({x["scheduling"] for x in r["rounds"]})
+    sched = sorted({x["scheduling"] for x in r["rounds"] if "scheduling" in x})
     lines += ["", "The robot's control loop reported its scheduling as: " + "; ".join(f"`{s}`" for s in sched) + "."]
     return "\n".join(lines) + "\n"
 
@@ -584,11 +667,15 @@ def main() -> int:
     ap.add_argument("--no-priorities", action="store_true", help="every process at the default priority")
     ap.add_argument("--out", type=Path, default=RESULTS / "realtime.md")
     ap.add_argument("--render", type=Path, metavar="JSON", help="write the .md again from a run's .json")
+    ap.add_argument("--soak", type=float, metavar="MINUTES", help="instead: bench/soak.py's whole stack for MINUTES, "
+                    "counting watchdog holds and overruns (bench/results/realtime-soak.md)")
     ap.add_argument("--probe", metavar="ENDPOINT", help=argparse.SUPPRESS)
     ap.add_argument("--bindings", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.probe:
         return probe_main(a.probe, a.bindings, ROBOT)
+    if a.soak:
+        return soak(a.soak, RESULTS / "realtime-soak.md" if a.out == RESULTS / "realtime.md" else a.out)
     r = json.loads(a.render.read_text()) if a.render else run(a)
     cases, checks = verdict(r)
     r["cases"] = cases

@@ -153,6 +153,20 @@ def request_realtime(priority: int = ROBOT_RT_PRIORITY, fallback_nice: int = ROB
     return Scheduling(got.policy, got.priority, got.nice, detail)
 
 
+def drop_realtime(nice: int) -> Scheduling:
+    """Every thread of the process back to the normal policy, at `nice` (or
+    the default when that is refused): for a process that asked for a
+    real-time policy and then used more of a core than a loop that sleeps
+    between its deadlines would."""
+    for tid in _threads() or [0]:
+        try:
+            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+            os.setpriority(os.PRIO_PROCESS, tid, nice)
+        except OSError:  # gone meanwhile, or the nice value refused: the default then
+            pass
+    return current()
+
+
 def lower_priority(nice: int) -> int:
     """Make the calling thread (and those it starts afterwards) at least
     this nice, and back to the normal policy if it inherited a real-time

@@ -72,6 +72,8 @@ RENDER_PAUSE_MAX_S = 0.5
 # The control loop's wake-ups whose lateness the status summarises (p99 and
 # worst): 340 per second at 240 Hz physics and 100 Hz states, so ~3 s.
 LATE_WINDOW = 1000
+# The window over which the node's CPU use is checked against rt_max_cpu, s.
+RT_CPU_WINDOW_S = 3.0
 
 
 @dataclass
@@ -101,6 +103,13 @@ class NodeConfig:
     # A deadline of the loop (a physics step or a state) woken up for later
     # than this is an overrun (RobotStatus.loop_overruns), s.
     overrun_s: float = 0.002
+    # A real-time policy is for a loop that sleeps between its deadlines: a
+    # node whose threads use more than this share of one core (over
+    # RT_CPU_WINDOW_S) would starve every normal process on it (a backend
+    # polling its port, a peer process it waits for), so it drops back to
+    # the normal policy at `fallback_nice` and says so. The emulator uses
+    # ~0.2 of a core.
+    rt_max_cpu: float = 0.5
 
 
 class RobotNode:
@@ -498,6 +507,7 @@ class RobotNode:
         """Every 1/status_rate_hz s of wall time, once the loop runs."""
         period = 1.0 / self.config.status_rate_hz
         rtf_wall, rtf_t = time.monotonic(), 0.0
+        cpu_wall, cpu0 = rtf_wall, time.process_time()
         while not stop.wait(period):
             if not self._running:
                 continue
@@ -505,7 +515,20 @@ class RobotNode:
             if now > rtf_wall:
                 self._rtf = (t - rtf_t) / (now - rtf_wall)
             rtf_wall, rtf_t = now, t
+            if now - cpu_wall >= RT_CPU_WINDOW_S:
+                cpu = time.process_time()
+                self._check_rt_cpu((cpu - cpu0) / (now - cpu_wall))
+                cpu_wall, cpu0 = now, cpu
             pub_status.put(self.status())
+
+    def _check_rt_cpu(self, cores: float) -> None:
+        if cores <= self.config.rt_max_cpu or os.sched_getscheduler(0) not in (os.SCHED_FIFO, os.SCHED_RR):
+            return
+        got = realtime.drop_realtime(self.config.fallback_nice)
+        self.scheduling = (f"{got} (real-time dropped: the node used {cores:.0%} of a core, more than "
+                           f"{self.config.rt_max_cpu:.0%})")
+        log.warning("the node used %.0f%% of a core at a real-time priority (more than %.0f%%: it would starve "
+                    "the machine's other processes): back to %s", cores * 100, self.config.rt_max_cpu * 100, got)
 
     def _loop(self, pub_state, stop: threading.Event) -> None:
         k = self.keys
