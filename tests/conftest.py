@@ -30,6 +30,7 @@ MARKS_BY_FILE = {
     "test_compose_secure.py": "docker",
     "test_netns.py": "netns",
     "test_demo.py": "slow",
+    "test_dynamixel_demo.py": "slow",
     "test_tutorial.py::test_the_tutorial_runs_as_written_on_a_private_stack": "slow",
     "test_hardening_demo.py": "slow",
     "test_install.py": "slow",

@@ -377,3 +377,21 @@ def test_opening_refuses_a_missing_servo_and_a_wrong_model():
             open_backend(c)
     finally:
         c.close()
+
+
+@pytest.mark.timeout(60)
+def test_no_servo_answering_at_all_is_the_bus_in_one_line_not_twenty_servos(robot, chain, caplog):
+    caplog.set_level(logging.INFO, logger="palro.robot.dynamixel")
+    cycles(robot, 2, MODEL.home)
+    for i in range(1, 21):  # the servos' power goes off; the adapter stays
+        chain.silence(i)
+    until(lambda: len(robot.faults()) == 20, robot, 10, MODEL.home, "every servo faulted")
+    assert {f.kind for f in robot.faults()} == {"port"}
+    assert "no servo answers on" in robot.faults()[0].message
+    assert not [r for r in caplog.records if "not answering" in r.getMessage()]  # no servo blamed
+    assert sum("no servo answers" in r.getMessage() for r in caplog.records) == 1
+    for i in range(1, 21):
+        chain.silence(i, False)
+    until(lambda: robot.faults() == [], robot, 5, MODEL.home, "the servos back")
+    settle(robot)
+    assert all(chain.servo(i).torque_enabled for i in range(1, 21))

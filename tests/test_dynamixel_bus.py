@@ -100,7 +100,7 @@ def test_a_servo_that_stops_answering_is_in_the_status_and_one_log_line_and_the_
         assert len(st.faults) == 1, (st.faults, sim.log[-3000:])
         (fault,) = st.faults
         assert (fault.servo, fault.joint, fault.kind) == (5, "r_elbow", "no_answer")
-        assert fault.message == "servo 5 (r_elbow): not answering (3 Sync Reads in a row, 0.2 s)"
+        assert fault.message == "servo 5 (r_elbow): not answering (3 Sync Reads in a row, 0.2 s, and a ping)"
         assert st.faults_total == 1 and st.last_fault == fault.message
         # The robot holds: a target moves nothing while the fault lasts.
         knee = MODEL.index("r_knee")

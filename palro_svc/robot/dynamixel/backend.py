@@ -54,6 +54,10 @@ OUT_OF_LIMIT_TOL_RAD = 0.02
 PROBE_S = 0.5
 # A rebooted servo answers again within this (its boot takes ~0.2 s).
 REBOOT_WAIT_S = 2.0
+# Pings and reads at opening before a servo counts as missing.
+OPEN_TRIES = 5
+# No servo at all answering for this long is the bus's fault (power, cable), not one servo's, s.
+BUS_SILENT_S = 1.0
 
 
 @dataclass
@@ -115,6 +119,8 @@ class DynamixelBackend(RobotBackend):
         self._next_probe = 0.0
         self._probe_turn = 0
         self._recovering: set[int] = set()         # stopped answering, answered a ping: back in the read
+        self._silent_since: float | None = None    # since when no servo answers a read
+        self._bus_silent = False
         self._open()
 
     # -- opening -------------------------------------------------------------
@@ -124,7 +130,8 @@ class DynamixelBackend(RobotBackend):
             where = f"on {bus.port_name} at {bus.baudrate} baud"
             silent, wrong = [], []
             for j in self._joints:
-                found = bus.ping(j.id)
+                # A few tries: one lost reply at start-up is no missing servo.
+                found = next((f for f in (bus.ping(j.id) for _ in range(OPEN_TRIES)) if f is not None), None)
                 if found is None:
                     silent.append(f"{j.id} ({j.joint})")
                 elif found[0] != j.model.number:
@@ -136,11 +143,11 @@ class DynamixelBackend(RobotBackend):
             if wrong:
                 raise PalroError(f"{wrong[0]} ({self.map.path})")
             for j in self._joints:
-                mode = bus.read(j.id, "Operating_Mode")
+                mode = _retry(lambda: bus.read(j.id, "Operating_Mode"))
                 if mode != POSITION_CONTROL:
                     raise PalroError(f"servo {j.id} ({j.joint}) is in operating mode {mode}; palro drives position "
                                      f"control ({POSITION_CONTROL}): set it with the torque off (Dynamixel Wizard)")
-            for _ in range(3):
+            for _ in range(OPEN_TRIES):
                 res = bus.sync_read(self._ids, "Present_Current", "Present_Position")
                 if not res.missing and not res.corrupt:
                     break
@@ -279,12 +286,38 @@ class DynamixelBackend(RobotBackend):
             self._v[self._index[sid]] = 0.0
         # A servo that does not answer a Sync Read silences every one after it
         # (each waits for the status before its own): only the first is to blame.
-        first = next((sid for sid in self._ids if sid in res.missing), None)
+        order = [sid for sid in self._ids if sid in res.missing]
+        if order and not res.replies and not res.corrupt:
+            # Nothing answered: the first servo is dead only if the next one
+            # answers a ping; if neither does, the bus itself is silent.
+            after = next((sid for sid in self._ids if sid != order[0] and self.book.kind(sid) is None), None)
+            self.book.bad(order[0], "no_answer", f"not answering ({_ROW} Sync Reads in a row, {MIN_BAD_S:g} s, "
+                          "and a ping)",
+                          confirm=lambda: self._answers(order[0]) or after is None or not self._answers(after))
+            self._silent_bus(time.monotonic())
+        elif order:
+            self.book.bad(order[0], "no_answer", f"not answering ({_ROW} Sync Reads in a row, {MIN_BAD_S:g} s, "
+                          "and a ping)", confirm=lambda: self._answers(order[0]))
+        if res.replies and self._silent_since is not None:
+            self._silent_since = None
+            if self._bus_silent:
+                self._bus_silent = False
+                self.book.port_back(f"the servos on {self.bus.port_name} answer again")
+                self._stiffen(self._ids)
+        first = order[0] if order else None
         if first is not None:
-            self.book.bad(first, "no_answer", f"not answering ({_ROW} Sync Reads in a row, {MIN_BAD_S:g} s)")
             self._recovering.discard(first)
         for sid in res.missing:
             self._v[self._index[sid]] = 0.0
+
+    def _silent_bus(self, now: float) -> None:
+        """No servo answered this read: after BUS_SILENT_S of that, every servo is faulted at once."""
+        if self._silent_since is None:
+            self._silent_since = now
+        elif not self._bus_silent and now - self._silent_since >= BUS_SILENT_S:
+            self._bus_silent = True
+            self.book.port_lost(self._ids, f"no servo answers on {self.bus.port_name} for {BUS_SILENT_S:g} s "
+                                "(servo power off? a cable out? the baud rate?)")
 
     def _check_hardware(self, sid: int, error: int) -> None:
         kind = self.book.kind(sid)
@@ -331,6 +364,10 @@ class DynamixelBackend(RobotBackend):
         self._written.update(goals)
         self._send(lambda: self.bus.sync_write("Torque_Enable", {s: 1 for s in sids}))
 
+    def _answers(self, sid: int) -> bool:
+        """Whether `sid` answers a ping (a few tries: it is asked only when a fault is about to be raised)."""
+        return any(self._send(lambda: self.bus.ping(sid)) for _ in range(2))
+
     def _probe(self) -> None:
         """Ping one servo that stopped answering (one a probe period: each
         silent ping costs a receive timeout); it rejoins the Sync Read when it answers."""
@@ -366,3 +403,12 @@ class DynamixelBackend(RobotBackend):
         self._take(res)
         self._stiffen(self._ids)
 
+
+def _retry(fn, tries: int = OPEN_TRIES):
+    """`fn()`, tried again on a lost or corrupted reply (opening only)."""
+    for k in range(tries):
+        try:
+            return fn()
+        except BusFault:
+            if k == tries - 1:
+                raise

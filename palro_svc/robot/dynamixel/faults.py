@@ -75,8 +75,11 @@ class FaultBook:
             self._list = sorted(self._faults.values(), key=lambda f: f.servo)
             log.info("%s: %s (was: %s)", self.label(sid), why, WHY.get(old.kind, old.kind))
 
-    def bad(self, sid: int, kind: str, detail: str = "") -> None:
-        """One cycle in which `sid` sent nothing usable."""
+    def bad(self, sid: int, kind: str, detail: str = "", confirm=None) -> None:
+        """One cycle in which `sid` sent nothing usable. `confirm()`, asked
+        before a fault is raised, is True when the servo answers after all
+        (a ping): a Sync Read that a stalled host or bus cut short blames
+        the first servo it missed, and a ping tells a stall from a dead servo."""
         self.bus_errors += 1
         self._good[sid] = 0
         n = self._bad[sid] = self._bad.get(sid, 0) + 1
@@ -84,6 +87,9 @@ class FaultBook:
         if n == 1:
             self._bad_since[sid] = now
         if n >= MISSES and now - self._bad_since[sid] >= MIN_BAD_S and self.kind(sid) in (None, "no_answer", "crc"):
+            if confirm is not None and self.kind(sid) is None and confirm():
+                self._bad[sid] = 0
+                return
             self.raise_(sid, kind, detail)
 
     def good(self, sid: int) -> None:
