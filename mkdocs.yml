@@ -53,6 +53,7 @@ nav:
       - Choreographies: choreo.md
       - Voice listener: voice.md
       - Live view: view.md
+      - Real-time control: realtime.md
   - Benchmarks:
       - Results: benchmarks.md
       - Robot on the bus: bench/robot.md
