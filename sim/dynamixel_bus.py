@@ -160,7 +160,7 @@ class ServoBus:
             return t if p.id == BROADCAST_ID else self._reply(targets[0], t, err, b"", baud, p.inst)
         addr, data = int.from_bytes(p.params[:2], "little"), p.params[2:]
         for s in targets:
-            err = self._refuse("write", s.write(addr, data, t))
+            err = self._refuse("write", s.write(addr, data))
             if p.id != BROADCAST_ID:
                 t = self._reply(s, t, err, b"", baud, p.inst)
         return t
@@ -182,7 +182,7 @@ class ServoBus:
         for s in targets:
             err = Err.NONE
             if s.registered is not None:
-                err = self._refuse("write", s.write(*s.registered, t))
+                err = self._refuse("write", s.write(*s.registered))
                 s.registered = None
             if p.id != BROADCAST_ID:
                 t = self._reply(s, t, err, b"", baud, p.inst)
@@ -192,7 +192,7 @@ class ServoBus:
         for s in targets:
             if p.id != BROADCAST_ID:
                 t = self._reply(s, t, Err.NONE, b"", baud, p.inst)
-            s.reboot(t)
+            s.reboot()
             s.booting_until = t + REBOOT_S
         return t
 
@@ -207,7 +207,7 @@ class ServoBus:
             if p.id != BROADCAST_ID:
                 t = self._reply(s, t, err, b"", baud, p.inst)
             if keep is not None:
-                s.factory_reset(keep, t)
+                s.factory_reset(keep)
         return t
 
     def _sync_read(self, p, targets, t, baud):
@@ -271,7 +271,7 @@ class ServoBus:
         for dxl_id, addr, data in items:
             s = listening.get(dxl_id)
             if s is not None:
-                self._refuse("write", s.write(addr, bytes(data), t))
+                self._refuse("write", s.write(addr, bytes(data)))
 
 
 _HANDLERS = {Inst.PING: ServoBus._ping, Inst.READ: ServoBus._read, Inst.WRITE: ServoBus._write,

@@ -169,7 +169,7 @@ class EmulatedServo:
         self.tau = time_constant_s
         self.t0 = self.t = t0
         self.mem = bytearray(TABLE_SIZE)
-        self.factory_reset(keep=(), t=t0)
+        self.factory_reset(keep=())
         self.x = float(spec.start_ticks)
         self.v = 0.0  # ticks/s
         self.slip = 0  # force_present: a horn slipped on its spline
@@ -187,7 +187,7 @@ class EmulatedServo:
             value &= mask  # an unsigned item keeps the low bytes, as the wire does
         st.pack_into(self.mem, address, value)
 
-    def factory_reset(self, keep: tuple[str, ...], t: float):
+    def factory_reset(self, keep: tuple[str, ...]):
         """Every item to its default, the spec's values over the factory ones."""
         kept = {name: self.get(name) for name in keep}
         for name, it in TABLE.items():
@@ -200,7 +200,7 @@ class EmulatedServo:
                             ("Goal_Position", s.start_ticks), *kept.items()):
             self.set(name, value)
 
-    def reboot(self, t: float):
+    def reboot(self):
         """RAM back to its defaults, the hardware error cleared; EEPROM and the
         horn stay. The goal becomes the present position so torque-on holds."""
         eeprom = {n: self.get(n) for n, it in TABLE.items() if it.area == "EEPROM"}
@@ -261,7 +261,7 @@ class EmulatedServo:
             return b
         return -self.get(b[1:]) if b.startswith("-") else self.get(b)
 
-    def write(self, address: int, data: bytes, t: float) -> int:
+    def write(self, address: int, data: bytes) -> int:
         err = self.check_write(address, data)
         if err:
             return err

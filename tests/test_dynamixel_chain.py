@@ -84,8 +84,8 @@ def _servo(**kw) -> EmulatedServo:
 def test_first_order_response_is_capped_by_the_velocity_limit():
     s = _servo(start_ticks=0, velocity_limit=100)  # 100 units = 1563 ticks/s
     vmax = 100 * TICKS_PER_S_PER_UNIT
-    s.write(64, b"\x01", 0.0)
-    s.write(116, (4000).to_bytes(4, "little"), 0.0)
+    s.write(64, b"\x01")
+    s.write(116, (4000).to_bytes(4, "little"))
     # Euler integration of dx/dt = clip((goal - x) / tau, -vmax, vmax) as the reference.
     x, dt, ref = 0.0, 1e-5, {}
     for k in range(1, 400_001):
@@ -98,8 +98,8 @@ def test_first_order_response_is_capped_by_the_velocity_limit():
     assert s.x == pytest.approx(4000, abs=1e-3)
     # One long step lands exactly where many short ones do: time is evaluated lazily.
     one = _servo(start_ticks=0, velocity_limit=100)
-    one.write(64, b"\x01", 0.0)
-    one.write(116, (4000).to_bytes(4, "little"), 0.0)
+    one.write(64, b"\x01")
+    one.write(116, (4000).to_bytes(4, "little"))
     one.advance(1.0)
     assert one.x == pytest.approx(vmax * 1.0, rel=1e-9)  # still on the capped ramp
     assert one.v == pytest.approx(vmax)
@@ -107,8 +107,8 @@ def test_first_order_response_is_capped_by_the_velocity_limit():
 
 def test_small_steps_are_a_pure_exponential():
     s = _servo(start_ticks=2000)
-    s.write(64, b"\x01", 0.0)
-    s.write(116, (2100).to_bytes(4, "little"), 0.0)  # 100 ticks < vmax * tau: never saturates
+    s.write(64, b"\x01")
+    s.write(116, (2100).to_bytes(4, "little"))  # 100 ticks < vmax * tau: never saturates
     s.advance(0.05)
     assert s.x == pytest.approx(2100 - 100 * math.exp(-1), abs=1e-6)
     s.refresh()
