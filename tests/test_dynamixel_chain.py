@@ -527,6 +527,12 @@ def test_the_standalone_chain_serves_until_sigterm(sdk, tmp_path):
         proc.stdin.flush()
         assert proc.stdout.readline().strip() == "ok"
         assert ph.ping(port, 2)[1] == sdk.COMM_RX_TIMEOUT
+        for line in ("hand 3 1000", "hwerror 4 0x20"):
+            proc.stdin.write(line + "\n")
+            proc.stdin.flush()
+            assert proc.stdout.readline().strip() == "ok", line
+        assert ph.read4ByteTxRx(port, 3, 132) == (1000, sdk.COMM_SUCCESS, 0)
+        assert ph.read1ByteTxRx(port, 4, 70) == (0x20, sdk.COMM_SUCCESS, ALERT)
         proc.stdin.write("bogus 2\n")
         proc.stdin.flush()
         assert proc.stdout.readline().startswith("error:")
