@@ -262,8 +262,9 @@ def test_corrupted_packets_are_a_crc_fault_until_they_are_clean_again(robot, cha
     chain.move_by_hand(13, 2100)  # r_knee, torque on: it holds; its reading still arrives
     cycles(robot, 2)
     chain.corrupt(12, 0.0)
-    cycles(robot, RECOVERY + 1)
-    assert robot.faults() == []
+    reads = chain.stats.packets
+    until(lambda: robot.faults() == [], robot, 5, None, "clean packets again")
+    assert chain.stats.packets - reads >= RECOVERY  # cleared after RECOVERY good reads in a row, not one
     assert sum("servo 12" in r.getMessage() for r in caplog.records) == 2
 
 

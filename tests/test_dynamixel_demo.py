@@ -44,9 +44,11 @@ def test_the_whole_demo_runs_on_the_dynamixel_backend_and_the_emulated_chain(sta
         assert summary["facts"]["dance_upright"] is None
         md = (out / "summary.md").read_text()
         assert "FELL" not in md and "upright unknown" in md
-        # The robot followed the played primitives through the servos (tracking RMSE, rad).
-        tracked = [row.get("track_r0") for row in summary["rows"] if row.get("track_r0") is not None]
-        assert tracked and max(tracked) < 0.2, summary["rows"]
+        # The robot followed the played primitives through the servos (tracking RMSE, rad): within 0.35 rad
+        # (20°) — the emulated XM430s lag (τ 0.05 s) and their velocity limit (4.8 rad/s) is below the URDF's 6.
+        tracked = [row.get("track_r0") for row in summary["rows"]]
+        print("tracking RMSE at r = 0 (rad):", tracked)
+        assert len(tracked) == 4 and all(t is not None and t < 0.35 for t in tracked), summary["rows"]
         assert chain.stats.packets - writes > 10_000  # the demo drove the bus, not a stand-in
         assert "not answering" not in sim.log and "went away" not in sim.log, sim.log[-3000:]
         assert sim.proc.poll() is None

@@ -249,7 +249,9 @@ class ServoBus:
                 packet, result = self._ph.rxPacket(self._port, False)
                 if result == sdk.COMM_SUCCESS:
                     sid = packet[4]
-                    if sid in pending:
+                    # 11 bytes around the data: a packet of another length is a
+                    # late answer to an earlier instruction (a ping), not this read's.
+                    if sid in pending and len(packet) == 11 + length:
                         pending.discard(sid)
                         out.replies[sid] = Reply(packet[8], bytes(packet[9:9 + length]))
                     continue
