@@ -10,6 +10,7 @@ As on a real bus: a unicast instruction is answered by its servo after its
 Return Delay Time; broadcast ping by every servo in id order, each after the
 one before it; sync and bulk read by the listed servos in list order (a
 silent one breaks the rest: the next waits for a packet that never comes);
+fast sync read likewise, all in one status packet;
 other broadcasts, sync write and bulk write never answer. A bad CRC gets the
 CRC error from the addressed servo, an unknown instruction the instruction
 error. Status Return Level 0 answers only ping, 1 also reads.
@@ -23,7 +24,7 @@ from collections import Counter
 from dataclasses import dataclass, field
 from typing import Sequence
 
-from palro_sim.dynamixel_protocol import ALERT, BROADCAST_ID, Err, Inst, Packet, status
+from palro_sim.dynamixel_protocol import ALERT, BROADCAST_ID, HEADER, Err, Inst, Packet, crc16, status
 from palro_sim.dynamixel_servo import EmulatedServo, ServoSpec
 
 # How long a rebooted servo is deaf before it answers again.
@@ -240,6 +241,38 @@ class ServoBus:
             t = self._reply(s, t, self._refuse("access", err), data, baud, p.inst)
         return t
 
+    def _fast_sync_read(self, p, targets, t, baud):
+        # One status packet for all the listed servos, ID 0xFE: each appends its
+        # ERR, ID, DATA and the CRC of the packet so far, one after the other;
+        # the last servo's CRC closes the packet. A silent servo leaves the
+        # packet unfinished. Not stuffed: the SDK reads this packet raw.
+        if p.id != BROADCAST_ID or len(p.params) < 5:
+            self.stats.refused["length"] += 1
+            return t
+        addr, length = int.from_bytes(p.params[:2], "little"), int.from_bytes(p.params[2:4], "little")
+        ids = p.params[4:]
+        listening = {s.get("ID"): s for s in self._listening(t)}
+        n = 1 + len(ids) * (length + 4)  # LEN: the instruction and every servo's part
+        pkt = bytearray(HEADER + bytes([BROADCAST_ID, n & 0xFF, n >> 8, Inst.STATUS]))
+        for dxl_id in ids:
+            s = listening.get(dxl_id)
+            if s is None or s.get("Status_Return_Level") == 0:
+                break
+            start = len(pkt) if len(pkt) > 8 else 0  # the first servo sends the header too
+            err, data = s.read(addr, length)
+            err = self._refuse("access", err) | (ALERT if s.get("Hardware_Error_Status") else 0)
+            pkt += bytes([err, dxl_id]) + (data or bytes(length))
+            crc = crc16(pkt)
+            if self.corrupt.get(s.index, 0.0) and self.rng.random() < self.corrupt[s.index]:
+                crc ^= 0x00FF
+                self.stats.corrupted_sent += 1
+            pkt += bytes([crc & 0xFF, crc >> 8])
+            t += s.get("Return_Delay_Time") * 2e-6 + (len(pkt) - start) * 10.0 / baud
+        if len(pkt) > 8:
+            bisect.insort(self.out, (t, bytes(pkt)))
+            self.stats.status_sent += 1
+        return t
+
     def _sync_write(self, p, targets, t, baud):
         # START_L START_H LEN_L LEN_H then (ID, DATA[LEN]) per servo; no status.
         if p.id != BROADCAST_ID or len(p.params) < 4:
@@ -277,5 +310,6 @@ class ServoBus:
 _HANDLERS = {Inst.PING: ServoBus._ping, Inst.READ: ServoBus._read, Inst.WRITE: ServoBus._write,
              Inst.REG_WRITE: ServoBus._reg_write, Inst.ACTION: ServoBus._action,
              Inst.REBOOT: ServoBus._reboot, Inst.FACTORY_RESET: ServoBus._factory_reset,
-             Inst.SYNC_READ: ServoBus._sync_read, Inst.SYNC_WRITE: ServoBus._sync_write,
-             Inst.BULK_READ: ServoBus._bulk_read, Inst.BULK_WRITE: ServoBus._bulk_write}
+             Inst.SYNC_READ: ServoBus._sync_read, Inst.FAST_SYNC_READ: ServoBus._fast_sync_read,
+             Inst.SYNC_WRITE: ServoBus._sync_write, Inst.BULK_READ: ServoBus._bulk_read,
+             Inst.BULK_WRITE: ServoBus._bulk_write}

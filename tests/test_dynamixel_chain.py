@@ -267,6 +267,26 @@ def test_sync_read_of_current_velocity_position_for_20_servos(bus, sdk, chain):
         assert g.getData(i, 128, 4) == 0 and g.getData(i, 126, 2) == 0  # torque off: still, no current
 
 
+def test_fast_sync_read_answers_all_20_in_one_packet(bus, sdk, chain):
+    for i in OP3_IDS:
+        chain.move_by_hand(i, 900 + 7 * i)
+    g = sdk.GroupSyncRead(bus.port, bus.ph, 126, 10)
+    for i in OP3_IDS:
+        assert g.addParam(i)
+    before = chain.stats.status_sent
+    assert g.fastSyncRead() == sdk.COMM_SUCCESS
+    assert chain.stats.status_sent - before == 1
+    assert [g.getData(i, 132, 4) for i in OP3_IDS] == [900 + 7 * i for i in OP3_IDS]
+    # A silent servo leaves the packet unfinished; corrupting the last servo's part breaks the packet's CRC.
+    chain.silence(9)
+    assert g.fastSyncRead() in (sdk.COMM_RX_CORRUPT, sdk.COMM_RX_TIMEOUT)
+    chain.silence(9, False)
+    chain.corrupt(20)
+    assert g.fastSyncRead() == sdk.COMM_RX_CORRUPT
+    chain.corrupt(20, 0.0)
+    assert g.fastSyncRead() == sdk.COMM_SUCCESS
+
+
 def test_sync_write_sets_every_goal(bus, sdk, chain):
     goals = {i: 1500 + i for i in OP3_IDS}
     assert bus.sync_write_goals(goals) == sdk.COMM_SUCCESS
