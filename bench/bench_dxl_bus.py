@@ -1,6 +1,6 @@
 """The Dynamixel bus cycle for 20 servos (issue 26), against the wire's own limit.
 
-    python bench/bench_dxl_bus.py [--rounds 5] [--cycles 200]
+    python bench/bench_dxl_bus.py [--rounds 5] [--cycles 150]
 
 One cycle is what the dynamixel backend does each control step: one
 GroupSyncRead of Present Current, Velocity and Position (address 126, 10 bytes)
@@ -17,7 +17,9 @@ N = 20 servos, L = 10 bytes read. The baud rates 1, 2, 3 and 4 Mbaud and the
 return delays 0 (the OP3's setting) and 500 us (the factory 250) are interleaved
 round by round. The host sets the baud rate on the port and the chain reads it
 from the pty; the return delay is written to every servo with a sync write.
-Then a few cycles with one servo silent: the SDK waits for its packet timeout.
+The same cycle with a Fast Sync Read (one status packet for all 20) runs at
+return delay 0 beside them. Then single pings, the floor of one turnaround,
+and a few cycles with one servo silent: the SDK waits for its packet timeout.
 """
 
 from __future__ import annotations
@@ -46,10 +48,13 @@ BYTES_SYNC_READ = 14 + N
 BYTES_STATUS = 11 + READ_LEN
 BYTES_SYNC_WRITE = 14 + N * (1 + 4)
 BYTES_CYCLE = BYTES_SYNC_READ + N * BYTES_STATUS + BYTES_SYNC_WRITE
+# Fast Sync Read: one status packet, header 8 + per servo ERR ID DATA CRC.
+BYTES_FAST_STATUS = 8 + N * (READ_LEN + 4)
+BYTES_FAST_CYCLE = BYTES_SYNC_READ + BYTES_FAST_STATUS + BYTES_SYNC_WRITE
 
 
-def wire_limit_s(baud: int, return_delay_us: int) -> float:
-    return BYTES_CYCLE * 10.0 / baud + N * return_delay_us * 1e-6
+def wire_limit_s(baud: int, return_delay_us: int, fast: bool = False) -> float:
+    return (BYTES_FAST_CYCLE if fast else BYTES_CYCLE) * 10.0 / baud + N * return_delay_us * 1e-6
 
 
 class Host:
@@ -86,10 +91,10 @@ class Host:
                     break
             assert (value, result) == (us // 2, self.sdk.COMM_SUCCESS), (i, value, result)
 
-    def cycle(self, k: int) -> tuple[float, float, int]:
+    def cycle(self, k: int, fast: bool = False) -> tuple[float, float, int]:
         """One read + one write; (read s, write s, SDK result of the read)."""
         t0 = time.perf_counter()
-        result = self.read.txRxPacket()
+        result = self.read.fastSyncRead() if fast else self.read.txRxPacket()
         t1 = time.perf_counter()
         goal = 2048 + (k % 64)  # a goal that changes, as a trajectory's would
         for i in IDS:
@@ -113,14 +118,14 @@ def ping_times(host: Host, baud: int, n: int) -> tuple[list[float], int]:
     return out, failed
 
 
-def run_config(host: Host, baud: int, rd_us: int, cycles: int, check=(IDS[0], IDS[-1])) -> dict:
+def run_config(host: Host, baud: int, rd_us: int, fast: bool, cycles: int, check=(IDS[0], IDS[-1])) -> dict:
     assert host.port.setBaudRate(baud)
     host.set_return_delay(rd_us, check)
     for k in range(10):  # warm up the port and the caches
-        host.cycle(k)
+        host.cycle(k, fast)
     reads, writes, results = [], [], Counter()
     for k in range(cycles):
-        r, w, result = host.cycle(k)
+        r, w, result = host.cycle(k, fast)
         reads.append(r)
         writes.append(w)
         if result != host.sdk.COMM_SUCCESS:
@@ -150,13 +155,13 @@ def command(proc: subprocess.Popen, line: str):
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rounds", type=int, default=5, help="interleaved rounds over every configuration")
-    ap.add_argument("--cycles", type=int, default=200, help="cycles per configuration and round")
+    ap.add_argument("--cycles", type=int, default=150, help="cycles per configuration and round")
     ap.add_argument("--pings", type=int, default=100, help="single pings per baud rate and round")
     ap.add_argument("--silent-cycles", type=int, default=10, help="cycles with servo 20 silent, per baud rate")
     args = ap.parse_args()
 
     load0 = os.getloadavg()[0]
-    configs = [(b, rd) for rd in RETURN_DELAYS_US for b in BAUDS]
+    configs = [(b, rd, False) for rd in RETURN_DELAYS_US for b in BAUDS] + [(b, 0, True) for b in BAUDS]
     samples = {c: {"read": [], "write": [], "failed": 0, "results": Counter(), "round_medians": [],
                    "late_sum": 0.0, "late_over_1ms": 0, "status_n": 0} for c in configs}
     silent, pings, ping_failed = {}, {b: [] for b in BAUDS}, Counter()
@@ -191,7 +196,7 @@ def main():
                 print(f"round {rnd + 1}/{args.rounds} done", flush=True)
             command(proc, "silence 20")
             for b in (BAUDS[0], BAUDS[-1]):
-                got = run_config(host, b, 0, args.silent_cycles, check=(IDS[0],))
+                got = run_config(host, b, 0, False, args.silent_cycles, check=(IDS[0],))
                 silent[b] = {"cycle": np.add(got["read"], got["write"]).tolist(), "failed": got["failed"]}
             command(proc, "heal 20")
             host.port.closePort()
@@ -205,14 +210,16 @@ def main():
 
     rows, out = [], {"configs": [], "silent": {}, "chain_stats": final_stats,
                      "bytes": {"sync_read": BYTES_SYNC_READ, "status": BYTES_STATUS, "sync_write": BYTES_SYNC_WRITE,
-                               "cycle": BYTES_CYCLE},
+                               "cycle": BYTES_CYCLE, "fast_status": BYTES_FAST_STATUS,
+                               "fast_cycle": BYTES_FAST_CYCLE},
                      "rounds": args.rounds, "cycles": args.cycles, "load": [load0, load1],
                      "sdk": getattr(dynamixel_sdk, "__version__", "4.1.0?")}
-    for (b, rd), s in samples.items():
+    for (b, rd, fast), s in samples.items():
         cyc = np.add(s["read"], s["write"])
-        limit = wire_limit_s(b, rd)
+        limit = wire_limit_s(b, rd, fast)
         pc, pr, pw = percentiles(cyc), percentiles(s["read"]), percentiles(s["write"])
-        entry = {"baud": b, "return_delay_us": rd, "wire_limit_ms": limit * 1e3, "cycle_ms": _ms(pc),
+        entry = {"baud": b, "return_delay_us": rd, "read": "fast sync read" if fast else "sync read",
+                 "wire_limit_ms": limit * 1e3, "cycle_ms": _ms(pc),
                  "read_ms": _ms(pr), "write_ms": _ms(pw), "failed": s["failed"], "failures": dict(s["results"]),
                  "chain_late_mean_us": s["late_sum"] / s["status_n"] * 1e6 if s["status_n"] else float("nan"),
                  "chain_late_over_1ms": s["late_over_1ms"], "chain_status_packets": s["status_n"],
@@ -221,7 +228,7 @@ def main():
                  "wire_rate_hz": 1.0 / limit}
         out["configs"].append(entry)
         rm = entry["round_medians_ms"]
-        rows.append(f"| {b / 1e6:.0f} Mbaud | {rd} µs | {limit * 1e3:.2f} ms ({1 / limit:.0f} Hz) | "
+        rows.append(f"| {b / 1e6:.0f} Mbaud | {rd} µs | {'fast' if fast else 'sync'} | {limit * 1e3:.2f} ms ({1 / limit:.0f} Hz) | "
                     f"{pc['p50'] * 1e3:.2f} ms ({min(rm):.2f}–{max(rm):.2f}) | {pc['p99'] * 1e3:.2f} ms | "
                     f"{pr['p50'] * 1e3:.2f} / {pw['p50'] * 1e3:.2f} ms | "
                     f"{(pc['p50'] - limit) * 1e3:.2f} ms | {entry['chain_late_mean_us']:.0f} µs | "
@@ -255,10 +262,13 @@ order); the round medians give the spread.
 Wire limit = bytes × 10 bits / baud + 20 × return delay, with bytes = sync read {BYTES_SYNC_READ}
 (14 + 20 ids) + 20 statuses × {BYTES_STATUS} (11 + 10 data) + sync write {BYTES_SYNC_WRITE} (14 + 20 × 5)
 = **{BYTES_CYCLE} bytes** per cycle (byte stuffing would add a byte wherever FF FF FD occurs; none here).
+The "fast" rows use Fast Sync Read (0x8A, `GroupSyncRead.fastSyncRead`): one status packet of
+{BYTES_FAST_STATUS} bytes (8 + 20 × (1 error + 1 id + 10 data + 2 CRC)) instead of 20 × {BYTES_STATUS},
+**{BYTES_FAST_CYCLE} bytes** per cycle; X-series firmware has it from version 46 (the emulated servos say 48).
 The highest control rate is 1 / cycle: the wire's in the limit column, the measured one at p50 and p99.
 
-| baud | return delay | wire limit (rate) | cycle p50 (round medians) | cycle p99 | read / write p50 | p50 − limit | chain late (mean) | highest rate p50 (p99) | failed reads |
-|---|---|---|---|---|---|---|---|---|---|
+| baud | return delay | read | wire limit (rate) | cycle p50 (round medians) | cycle p99 | read / write p50 | p50 − limit | chain late (mean) | highest rate p50 (p99) | failed reads |
+|---|---|---|---|---|---|---|---|---|---|---|
 {chr(10).join(rows)}
 
 "chain late" is how long after its wire-time due the emulator actually wrote a status packet (its own
