@@ -28,24 +28,24 @@ OP3_IDS = list(range(1, 21))
 # --- the codec against the e-Manual's packets -------------------------------------
 def test_the_documented_ping_packet_and_its_crc():
     # e-Manual, Protocol 2.0, Ping example: ID 1.
-    assert encode(1, Inst.PING) == bytes.fromhex("FFFFFD0001030001194E")
-    assert crc16(bytes.fromhex("FFFFFD0001030001")) == 0x4E19
+    assert encode(1, Inst.PING) == bytes.fromhex("FF FF FD 00 01 03 00 01 19 4E")
+    assert crc16(bytes.fromhex("FF FF FD 00 01 03 00 01")) == 0x4E19
 
 
 def test_the_documented_ping_status_packet():
     # e-Manual: the answer of an XM-series servo (model 1030, firmware 0x26) to that ping.
-    assert status(1, 0, bytes([0x06, 0x04, 0x26])) == bytes.fromhex("FFFFFD00010700550006042665 5D".replace(" ", ""))
+    assert status(1, 0, bytes([0x06, 0x04, 0x26])) == bytes.fromhex("FF FF FD 00 01 07 00 55 00 06 04 26 65 5D")
 
 
 def test_the_documented_read_of_present_position():
     # e-Manual, Read example: ID 1, address 132, 4 bytes.
-    assert encode(1, Inst.READ, bytes.fromhex("84000400")) == bytes.fromhex("FFFFFD0001070002840004001D15")
+    assert encode(1, Inst.READ, bytes.fromhex("84000400")) == bytes.fromhex("FF FF FD 00 01 07 00 02 84 00 04 00 1D 15")
 
 
 def test_the_documented_sync_read():
     # e-Manual, Sync Read example: present position (132, 4 bytes) of IDs 1 and 2.
-    assert encode(0xFE, Inst.SYNC_READ, bytes.fromhex("840004000102")) == bytes.fromhex("FFFFFD00FE0900828400040001 02CEFA"
-                                                                                      .replace(" ", ""))
+    assert encode(0xFE, Inst.SYNC_READ, bytes.fromhex("84 00 04 00 01 02")) == bytes.fromhex(
+        "FF FF FD 00 FE 09 00 82 84 00 04 00 01 02 CE FA")
 
 
 def test_byte_stuffing_inserts_fd_after_ff_ff_fd_and_round_trips():
