@@ -13,6 +13,7 @@ import os
 import signal
 import subprocess
 import sys
+import termios
 import time
 
 import pytest
@@ -176,8 +177,8 @@ def quick_thread_switches():
     sys.setswitchinterval(old)
 
 
-class Bus:
-    """An open SDK port on a chain."""
+class Host:
+    """The host's side: an open SDK port on a chain."""
 
     def __init__(self, sdk, chain: EmulatedChain, baud: int = 1_000_000):
         self.sdk, self.chain = sdk, chain
@@ -205,9 +206,11 @@ class Bus:
         return g.txPacket()
 
     def close(self):
+        import serial  # pyserial comes with dynamixel_sdk
+
         try:
             self.port.closePort()
-        except Exception:  # the port may be gone with an unplugged adapter
+        except (OSError, termios.error, serial.SerialException):  # gone with an unplugged adapter
             pass
 
 
@@ -218,16 +221,16 @@ def chain(tmp_path):
 
 
 @pytest.fixture
-def bus(sdk, chain):
-    b = Bus(sdk, chain)
+def host(sdk, chain):
+    b = Host(sdk, chain)
     yield b
     b.close()
 
 
-def test_ping_answers_model_and_firmware(bus, sdk):
-    model, result, error = bus.ph.ping(bus.port, 7)
+def test_ping_answers_model_and_firmware(host, sdk):
+    model, result, error = host.ph.ping(host.port, 7)
     assert (model, result, error) == (1020, sdk.COMM_SUCCESS, 0)
-    _, result, _ = bus.ph.ping(bus.port, 42)
+    _, result, _ = host.ph.ping(host.port, 42)
     assert result == sdk.COMM_RX_TIMEOUT
 
 
@@ -236,30 +239,30 @@ def test_broadcast_ping_every_servo_answers_in_id_order(sdk):
     # SDK keeps them in the order they arrived).
     wired = [7, 3, 12, 1, 20, 5]
     with EmulatedChain(wired) as chain:
-        bus = Bus(sdk, chain)
+        host = Host(sdk, chain)
         try:
-            found, result = bus.ph.broadcastPing(bus.port)
+            found, result = host.ph.broadcastPing(host.port)
         finally:
-            bus.close()
+            host.close()
     assert result == sdk.COMM_SUCCESS
     assert list(found) == sorted(wired)
     assert all(v == [1020, 48] for v in found.values())
     assert chain.stats.status_sent == len(wired)
 
 
-def test_read_write_and_the_servo_sees_it(bus, sdk, chain):
-    assert bus.ph.write1ByteTxRx(bus.port, 5, 65, 1) == (sdk.COMM_SUCCESS, 0)
-    assert bus.ph.read1ByteTxRx(bus.port, 5, 65) == (1, sdk.COMM_SUCCESS, 0)
-    assert bus.ph.write4ByteTxRx(bus.port, 5, 116, 1234) == (sdk.COMM_SUCCESS, 0)
+def test_read_write_and_the_servo_sees_it(host, sdk, chain):
+    assert host.ph.write1ByteTxRx(host.port, 5, 65, 1) == (sdk.COMM_SUCCESS, 0)
+    assert host.ph.read1ByteTxRx(host.port, 5, 65) == (1, sdk.COMM_SUCCESS, 0)
+    assert host.ph.write4ByteTxRx(host.port, 5, 116, 1234) == (sdk.COMM_SUCCESS, 0)
     assert chain.servo(5).goal_ticks == 1234
-    assert bus.ph.read2ByteTxRx(bus.port, 5, 0) == (1020, sdk.COMM_SUCCESS, 0)
-    assert bus.ph.read4ByteTxRx(bus.port, 5, 132) == (2048, sdk.COMM_SUCCESS, 0)
+    assert host.ph.read2ByteTxRx(host.port, 5, 0) == (1020, sdk.COMM_SUCCESS, 0)
+    assert host.ph.read4ByteTxRx(host.port, 5, 132) == (2048, sdk.COMM_SUCCESS, 0)
 
 
-def test_sync_read_of_current_velocity_position_for_20_servos(bus, sdk, chain):
+def test_sync_read_of_current_velocity_position_for_20_servos(host, sdk, chain):
     for i in OP3_IDS:
         chain.move_by_hand(i, 1000 + 10 * i)
-    g, result = bus.sync_read(OP3_IDS)
+    g, result = host.sync_read(OP3_IDS)
     assert result == sdk.COMM_SUCCESS
     for i in OP3_IDS:
         assert g.isAvailable(i, 126, 10)
@@ -267,10 +270,10 @@ def test_sync_read_of_current_velocity_position_for_20_servos(bus, sdk, chain):
         assert g.getData(i, 128, 4) == 0 and g.getData(i, 126, 2) == 0  # torque off: still, no current
 
 
-def test_fast_sync_read_answers_all_20_in_one_packet(bus, sdk, chain):
+def test_fast_sync_read_answers_all_20_in_one_packet(host, sdk, chain):
     for i in OP3_IDS:
         chain.move_by_hand(i, 900 + 7 * i)
-    g = sdk.GroupSyncRead(bus.port, bus.ph, 126, 10)
+    g = sdk.GroupSyncRead(host.port, host.ph, 126, 10)
     for i in OP3_IDS:
         assert g.addParam(i)
     before = chain.stats.status_sent
@@ -287,48 +290,48 @@ def test_fast_sync_read_answers_all_20_in_one_packet(bus, sdk, chain):
     assert g.fastSyncRead() == sdk.COMM_SUCCESS
 
 
-def test_sync_write_sets_every_goal(bus, sdk, chain):
+def test_sync_write_sets_every_goal(host, sdk, chain):
     goals = {i: 1500 + i for i in OP3_IDS}
-    assert bus.sync_write_goals(goals) == sdk.COMM_SUCCESS
-    _, result = bus.sync_read([20], 116, 4)  # the bus still answers after a write that has no status
+    assert host.sync_write_goals(goals) == sdk.COMM_SUCCESS
+    _, result = host.sync_read([20], 116, 4)  # the chain still answers after a write that has no status
     assert result == sdk.COMM_SUCCESS
     assert {i: chain.servo(i).goal_ticks for i in OP3_IDS} == goals
 
 
-def test_byte_stuffing_both_ways_through_the_sdk(bus, sdk, chain):
+def test_byte_stuffing_both_ways_through_the_sdk(host, sdk, chain):
     # Homing Offset 0xFFFDFFFF = -131073: its bytes are FF FF FD FF, stuffed in the
     # write and again in the status packet of the read.
     value = int.from_bytes(b"\xff\xff\xfd\xff", "little", signed=True)
-    assert bus.ph.write4ByteTxRx(bus.port, 2, 20, value & 0xFFFFFFFF) == (sdk.COMM_SUCCESS, 0)
+    assert host.ph.write4ByteTxRx(host.port, 2, 20, value & 0xFFFFFFFF) == (sdk.COMM_SUCCESS, 0)
     assert chain.servo(2).get("Homing_Offset") == value
-    data, result, error = bus.ph.readTxRx(bus.port, 2, 20, 4)
+    data, result, error = host.ph.readTxRx(host.port, 2, 20, 4)
     assert (bytes(data), result, error) == (b"\xff\xff\xfd\xff", sdk.COMM_SUCCESS, 0)
     assert chain.servo(2).present_ticks == 2048 + value
 
 
-def test_a_bad_crc_is_answered_with_the_crc_error(bus, sdk, chain):
+def test_a_bad_crc_is_answered_with_the_crc_error(host, sdk, chain):
     pkt = bytearray(encode(4, Inst.WRITE, bytes([65, 0, 1])))
     pkt[-1] ^= 0x55
-    rx, result = bus.raw(bytes(pkt))
+    rx, result = host.raw(bytes(pkt))
     assert result == sdk.COMM_SUCCESS and rx[4] == 4 and rx[8] == Err.CRC
     assert chain.servo(4).get("LED") == 0  # not applied
     assert chain.stats.refused["crc"] == 1
 
 
-def test_a_corrupted_header_gets_silence(bus, sdk, chain):
+def test_a_corrupted_header_gets_silence(host, sdk, chain):
     pkt = bytearray(encode(4, Inst.PING))
     pkt[2] = 0xFE  # FF FF FE: no servo sees a packet start
-    _, result = bus.raw(bytes(pkt), wait_ms=40)
+    _, result = host.raw(bytes(pkt), wait_ms=40)
     assert result == sdk.COMM_RX_TIMEOUT
     # ... and the next good packet is served.
-    assert bus.ph.ping(bus.port, 4)[1] == sdk.COMM_SUCCESS
+    assert host.ph.ping(host.port, 4)[1] == sdk.COMM_SUCCESS
 
 
-def test_a_truncated_packet_is_dropped_and_the_bus_recovers(bus, sdk, chain):
-    _, result = bus.raw(encode(4, Inst.PING)[:8], wait_ms=40)
+def test_a_truncated_packet_is_dropped_and_the_bus_recovers(host, sdk, chain):
+    _, result = host.raw(encode(4, Inst.PING)[:8], wait_ms=40)
     assert result == sdk.COMM_RX_TIMEOUT
     time.sleep(0.05)
-    assert bus.ph.ping(bus.port, 4)[1] == sdk.COMM_SUCCESS
+    assert host.ph.ping(host.port, 4)[1] == sdk.COMM_SUCCESS
     assert chain.stats.refused["partial"] == 1
 
 
@@ -345,27 +348,27 @@ def test_a_truncated_packet_is_dropped_and_the_bus_recovers(bus, sdk, chain):
     ("Return Delay Time 255", bytes([9, 0, 255]), Inst.WRITE, Err.DATA_RANGE),
     ("an unknown instruction", b"", 0x77, Err.INSTRUCTION),
 ])
-def test_each_malformed_packet_gets_its_error(bus, sdk, chain, what, params, inst, err):
-    rx, result = bus.raw(encode(9, inst, params))
+def test_each_malformed_packet_gets_its_error(host, sdk, chain, what, params, inst, err):
+    rx, result = host.raw(encode(9, inst, params))
     assert result == sdk.COMM_SUCCESS, what
     assert rx[8] == err, what
     assert len(rx) == 11, what  # no data with an error
 
 
-def test_a_goal_outside_the_position_limits_is_refused_and_not_applied(bus, sdk, chain):
-    assert bus.ph.write1ByteTxRx(bus.port, 3, 64, 0) == (sdk.COMM_SUCCESS, 0)
-    assert bus.ph.write4ByteTxRx(bus.port, 3, 48, 3000) == (sdk.COMM_SUCCESS, 0)  # Max Position Limit
-    assert bus.ph.write4ByteTxRx(bus.port, 3, 116, 3001) == (sdk.COMM_SUCCESS, Err.DATA_RANGE)
+def test_a_goal_outside_the_position_limits_is_refused_and_not_applied(host, sdk, chain):
+    assert host.ph.write1ByteTxRx(host.port, 3, 64, 0) == (sdk.COMM_SUCCESS, 0)
+    assert host.ph.write4ByteTxRx(host.port, 3, 48, 3000) == (sdk.COMM_SUCCESS, 0)  # Max Position Limit
+    assert host.ph.write4ByteTxRx(host.port, 3, 116, 3001) == (sdk.COMM_SUCCESS, Err.DATA_RANGE)
     assert chain.servo(3).goal_ticks == 2048
-    assert bus.ph.write4ByteTxRx(bus.port, 3, 116, 3000) == (sdk.COMM_SUCCESS, 0)
+    assert host.ph.write4ByteTxRx(host.port, 3, 116, 3000) == (sdk.COMM_SUCCESS, 0)
     assert chain.stats.refused["range"] == 1
 
 
-def test_eeprom_is_locked_while_the_torque_is_on(bus, sdk, chain):
-    assert bus.ph.write1ByteTxRx(bus.port, 6, 64, 1) == (sdk.COMM_SUCCESS, 0)
-    assert bus.ph.write4ByteTxRx(bus.port, 6, 48, 3000) == (sdk.COMM_SUCCESS, Err.ACCESS)
-    assert bus.ph.write1ByteTxRx(bus.port, 6, 64, 0) == (sdk.COMM_SUCCESS, 0)
-    assert bus.ph.write4ByteTxRx(bus.port, 6, 48, 3000) == (sdk.COMM_SUCCESS, 0)
+def test_eeprom_is_locked_while_the_torque_is_on(host, sdk, chain):
+    assert host.ph.write1ByteTxRx(host.port, 6, 64, 1) == (sdk.COMM_SUCCESS, 0)
+    assert host.ph.write4ByteTxRx(host.port, 6, 48, 3000) == (sdk.COMM_SUCCESS, Err.ACCESS)
+    assert host.ph.write1ByteTxRx(host.port, 6, 64, 0) == (sdk.COMM_SUCCESS, 0)
+    assert host.ph.write4ByteTxRx(host.port, 6, 48, 3000) == (sdk.COMM_SUCCESS, 0)
     assert chain.servo(6).get("Max_Position_Limit") == 3000
 
 
@@ -373,19 +376,19 @@ def test_the_return_delay_is_honoured(sdk, tmp_path):
     # 254 * 2 us = 508 us per servo; at 4 Mbaud the wire adds little. Lower bounds only.
     specs = [ServoSpec(id=i, return_delay_us=508) for i in range(1, 11)]
     with EmulatedChain(specs) as chain:
-        bus = Bus(sdk, chain, 4_000_000)
+        host = Host(sdk, chain, 4_000_000)
         try:
             times = []
             for _ in range(20):
                 t0 = time.perf_counter()
-                _, result = bus.sync_read(range(1, 11), 132, 4)
+                _, result = host.sync_read(range(1, 11), 132, 4)
                 times.append(time.perf_counter() - t0)
                 assert result == sdk.COMM_SUCCESS
             assert min(times) >= 10 * 508e-6
-            assert bus.ph.write1ByteTxRx(bus.port, 1, 9, 0) == (sdk.COMM_SUCCESS, 0)
+            assert host.ph.write1ByteTxRx(host.port, 1, 9, 0) == (sdk.COMM_SUCCESS, 0)
             assert chain.servo(1).get("Return_Delay_Time") == 0
         finally:
-            bus.close()
+            host.close()
 
 
 def test_the_wire_time_follows_the_baud_rate_the_host_set(sdk):
@@ -393,139 +396,139 @@ def test_the_wire_time_follows_the_baud_rate_the_host_set(sdk):
     # instruction (19 bytes, 3.3 ms); with no return delay.
     specs = [ServoSpec(id=i, return_delay_us=0) for i in range(1, 6)]
     with EmulatedChain(specs) as chain:
-        bus = Bus(sdk, chain, 57600)
+        host = Host(sdk, chain, 57600)
         try:
             assert chain.current_baudrate() == 57600
             t0 = time.perf_counter()
-            _, result = bus.sync_read(range(1, 6))
+            _, result = host.sync_read(range(1, 6))
             slow = time.perf_counter() - t0
             assert result == sdk.COMM_SUCCESS
             assert slow >= (5 * 21 + 19) * 10 / 57600
-            assert bus.port.setBaudRate(4_000_000) and chain.current_baudrate() == 4_000_000
+            assert host.port.setBaudRate(4_000_000) and chain.current_baudrate() == 4_000_000
         finally:
-            bus.close()
+            host.close()
 
 
-def test_hardware_error_sets_the_alert_bit_turns_torque_off_and_reboot_clears_it(bus, sdk, chain):
-    assert bus.ph.write1ByteTxRx(bus.port, 8, 64, 1) == (sdk.COMM_SUCCESS, 0)
+def test_hardware_error_sets_the_alert_bit_turns_torque_off_and_reboot_clears_it(host, sdk, chain):
+    assert host.ph.write1ByteTxRx(host.port, 8, 64, 1) == (sdk.COMM_SUCCESS, 0)
     chain.hardware_error(8, 0x20)  # overload: in the default Shutdown 0x34
-    assert bus.ph.read1ByteTxRx(bus.port, 8, 70) == (0x20, sdk.COMM_SUCCESS, ALERT)
-    assert bus.ph.read1ByteTxRx(bus.port, 8, 64) == (0, sdk.COMM_SUCCESS, ALERT)
+    assert host.ph.read1ByteTxRx(host.port, 8, 70) == (0x20, sdk.COMM_SUCCESS, ALERT)
+    assert host.ph.read1ByteTxRx(host.port, 8, 64) == (0, sdk.COMM_SUCCESS, ALERT)
     assert not chain.servo(8).torque_enabled
     # The shutdown is latched: the torque cannot come back before a reboot.
-    assert bus.ph.write1ByteTxRx(bus.port, 8, 64, 1) == (sdk.COMM_SUCCESS, ALERT | Err.RESULT_FAIL)
+    assert host.ph.write1ByteTxRx(host.port, 8, 64, 1) == (sdk.COMM_SUCCESS, ALERT | Err.RESULT_FAIL)
     # In a sync read only servo 8's status carries the alert bit.
-    assert bus.ph.syncReadTx(bus.port, 126, 10, [7, 8, 9], 3, False) == sdk.COMM_SUCCESS
-    assert [bus.ph.readRx(bus.port, i, 10)[1:] for i in (7, 8, 9)] == [
+    assert host.ph.syncReadTx(host.port, 126, 10, [7, 8, 9], 3, False) == sdk.COMM_SUCCESS
+    assert [host.ph.readRx(host.port, i, 10)[1:] for i in (7, 8, 9)] == [
         (sdk.COMM_SUCCESS, 0), (sdk.COMM_SUCCESS, ALERT), (sdk.COMM_SUCCESS, 0)]
-    assert bus.ph.reboot(bus.port, 8) == (sdk.COMM_SUCCESS, ALERT)  # the status is sent before the reboot
+    assert host.ph.reboot(host.port, 8) == (sdk.COMM_SUCCESS, ALERT)  # the status is sent before the reboot
     time.sleep(0.1)
-    assert bus.ph.read1ByteTxRx(bus.port, 8, 70) == (0, sdk.COMM_SUCCESS, 0)
-    assert bus.ph.write1ByteTxRx(bus.port, 8, 64, 1) == (sdk.COMM_SUCCESS, 0)
+    assert host.ph.read1ByteTxRx(host.port, 8, 70) == (0, sdk.COMM_SUCCESS, 0)
+    assert host.ph.write1ByteTxRx(host.port, 8, 64, 1) == (sdk.COMM_SUCCESS, 0)
 
 
-def test_a_bit_outside_shutdown_alerts_but_keeps_the_torque(bus, sdk, chain):
-    assert bus.ph.write1ByteTxRx(bus.port, 8, 64, 1) == (sdk.COMM_SUCCESS, 0)
+def test_a_bit_outside_shutdown_alerts_but_keeps_the_torque(host, sdk, chain):
+    assert host.ph.write1ByteTxRx(host.port, 8, 64, 1) == (sdk.COMM_SUCCESS, 0)
     chain.hardware_error(8, 0x01)  # input voltage: not in Shutdown 0x34
-    assert bus.ph.read1ByteTxRx(bus.port, 8, 64) == (1, sdk.COMM_SUCCESS, ALERT)
+    assert host.ph.read1ByteTxRx(host.port, 8, 64) == (1, sdk.COMM_SUCCESS, ALERT)
 
 
-def test_the_servo_moves_first_order_within_its_velocity_limit(bus, sdk, chain):
+def test_the_servo_moves_first_order_within_its_velocity_limit(host, sdk, chain):
     # Velocity Limit 50 (781 ticks/s): the 952-tick move spends over a second on
     # its capped ramp, so the reads below land on it even on a loaded machine.
-    assert bus.ph.write4ByteTxRx(bus.port, 1, 44, 50) == (sdk.COMM_SUCCESS, 0)
-    assert bus.ph.write1ByteTxRx(bus.port, 1, 64, 1) == (sdk.COMM_SUCCESS, 0)
+    assert host.ph.write4ByteTxRx(host.port, 1, 44, 50) == (sdk.COMM_SUCCESS, 0)
+    assert host.ph.write1ByteTxRx(host.port, 1, 64, 1) == (sdk.COMM_SUCCESS, 0)
     t0 = time.monotonic()
-    assert bus.ph.write4ByteTxRx(bus.port, 1, 116, 3000) == (sdk.COMM_SUCCESS, 0)
+    assert host.ph.write4ByteTxRx(host.port, 1, 116, 3000) == (sdk.COMM_SUCCESS, 0)
     vmax = 50 * TICKS_PER_S_PER_UNIT
     time.sleep(0.1)
-    pos, result, _ = bus.ph.read4ByteTxRx(bus.port, 1, 132)
+    pos, result, _ = host.ph.read4ByteTxRx(host.port, 1, 132)
     elapsed = time.monotonic() - t0
     assert result == sdk.COMM_SUCCESS
     assert 2048 < pos <= 2048 + vmax * elapsed + 1  # never faster than the limit
-    assert bus.ph.read4ByteTxRx(bus.port, 1, 128)[:2] == (50, sdk.COMM_SUCCESS)  # at the limit, 0.229 rpm units
-    cur, _, _ = bus.ph.read2ByteTxRx(bus.port, 1, 126)
+    assert host.ph.read4ByteTxRx(host.port, 1, 128)[:2] == (50, sdk.COMM_SUCCESS)  # at the limit, 0.229 rpm units
+    cur, _, _ = host.ph.read2ByteTxRx(host.port, 1, 126)
     assert 0 < cur <= 1193  # pushing toward the goal
-    assert bus.ph.read1ByteTxRx(bus.port, 1, 122)[0] == 1  # Moving
+    assert host.ph.read1ByteTxRx(host.port, 1, 122)[0] == 1  # Moving
     time.sleep(max(0.0, t0 + (3000 - 2048) / vmax + 0.4 - time.monotonic()))
-    assert abs(bus.ph.read4ByteTxRx(bus.port, 1, 132)[0] - 3000) <= 2
-    assert bus.ph.read1ByteTxRx(bus.port, 1, 122)[0] == 0
+    assert abs(host.ph.read4ByteTxRx(host.port, 1, 132)[0] - 3000) <= 2
+    assert host.ph.read1ByteTxRx(host.port, 1, 122)[0] == 0
 
 
-def test_with_the_torque_off_the_servo_stays_where_a_hand_puts_it(bus, sdk, chain):
-    assert bus.ph.write1ByteTxRx(bus.port, 12, 64, 0) == (sdk.COMM_SUCCESS, 0)
+def test_with_the_torque_off_the_servo_stays_where_a_hand_puts_it(host, sdk, chain):
+    assert host.ph.write1ByteTxRx(host.port, 12, 64, 0) == (sdk.COMM_SUCCESS, 0)
     chain.move_by_hand(12, 3100)
     time.sleep(0.1)
-    assert bus.ph.read4ByteTxRx(bus.port, 12, 132) == (3100, sdk.COMM_SUCCESS, 0)
+    assert host.ph.read4ByteTxRx(host.port, 12, 132) == (3100, sdk.COMM_SUCCESS, 0)
     # Torque on: the servo holds its goal and the hand cannot move it.
-    assert bus.ph.write4ByteTxRx(bus.port, 12, 116, 3100) == (sdk.COMM_SUCCESS, 0)
-    assert bus.ph.write1ByteTxRx(bus.port, 12, 64, 1) == (sdk.COMM_SUCCESS, 0)
+    assert host.ph.write4ByteTxRx(host.port, 12, 116, 3100) == (sdk.COMM_SUCCESS, 0)
+    assert host.ph.write1ByteTxRx(host.port, 12, 64, 1) == (sdk.COMM_SUCCESS, 0)
     chain.move_by_hand(12, 1000)
-    assert bus.ph.read4ByteTxRx(bus.port, 12, 132) == (3100, sdk.COMM_SUCCESS, 0)
+    assert host.ph.read4ByteTxRx(host.port, 12, 132) == (3100, sdk.COMM_SUCCESS, 0)
 
 
-def test_a_silent_servo_times_out_and_breaks_the_sync_read(bus, sdk, chain):
+def test_a_silent_servo_times_out_and_breaks_the_sync_read(host, sdk, chain):
     chain.silence(5)
-    assert bus.ph.ping(bus.port, 5)[1] == sdk.COMM_RX_TIMEOUT
-    g, result = bus.sync_read(OP3_IDS)
+    assert host.ph.ping(host.port, 5)[1] == sdk.COMM_RX_TIMEOUT
+    g, result = host.sync_read(OP3_IDS)
     assert result == sdk.COMM_RX_TIMEOUT
     assert not g.isAvailable(5, 132, 4)
     # The servos that answer still answer, one by one.
-    assert all(bus.ph.ping(bus.port, i)[1] == sdk.COMM_SUCCESS for i in (4, 6))
+    assert all(host.ph.ping(host.port, i)[1] == sdk.COMM_SUCCESS for i in (4, 6))
     chain.silence(5, False)
-    assert bus.sync_read(OP3_IDS)[1] == sdk.COMM_SUCCESS
+    assert host.sync_read(OP3_IDS)[1] == sdk.COMM_SUCCESS
 
 
-def test_corrupted_status_packets_are_rx_corrupt(bus, sdk, chain):
+def test_corrupted_status_packets_are_rx_corrupt(host, sdk, chain):
     chain.corrupt(6)
-    assert bus.ph.ping(bus.port, 6)[1] == sdk.COMM_RX_CORRUPT
-    assert bus.sync_read(OP3_IDS)[1] == sdk.COMM_RX_CORRUPT
+    assert host.ph.ping(host.port, 6)[1] == sdk.COMM_RX_CORRUPT
+    assert host.sync_read(OP3_IDS)[1] == sdk.COMM_RX_CORRUPT
     chain.corrupt(6, 0.5)
-    results = [bus.ph.ping(bus.port, 6)[1] for _ in range(40)]
+    results = [host.ph.ping(host.port, 6)[1] for _ in range(40)]
     bad = results.count(sdk.COMM_RX_CORRUPT)
     assert bad + results.count(sdk.COMM_SUCCESS) == 40
     assert 8 <= bad <= 32  # seeded: about half
     chain.corrupt(6, 0.0)
-    assert bus.ph.ping(bus.port, 6)[1] == sdk.COMM_SUCCESS
+    assert host.ph.ping(host.port, 6)[1] == sdk.COMM_SUCCESS
 
 
-def test_a_present_position_outside_its_limit_reads_as_such(bus, sdk, chain):
+def test_a_present_position_outside_its_limit_reads_as_such(host, sdk, chain):
     chain.force_present(10, 5000)
-    assert bus.ph.read4ByteTxRx(bus.port, 10, 132) == (5000, sdk.COMM_SUCCESS, 0)
-    g, _ = bus.sync_read([10])
+    assert host.ph.read4ByteTxRx(host.port, 10, 132) == (5000, sdk.COMM_SUCCESS, 0)
+    g, _ = host.sync_read([10])
     assert g.getData(10, 132, 4) == 5000
     chain.force_present(10, None)
-    assert bus.ph.read4ByteTxRx(bus.port, 10, 132)[0] == 2048
+    assert host.ph.read4ByteTxRx(host.port, 10, 132)[0] == 2048
 
 
-def test_status_return_level_one_answers_reads_only(bus, sdk, chain):
+def test_status_return_level_one_answers_reads_only(host, sdk, chain):
     # The level in force once the write is done decides: that write gets no status either.
-    assert bus.ph.write1ByteTxRx(bus.port, 11, 68, 1)[0] == sdk.COMM_RX_TIMEOUT
+    assert host.ph.write1ByteTxRx(host.port, 11, 68, 1)[0] == sdk.COMM_RX_TIMEOUT
     assert chain.servo(11).get("Status_Return_Level") == 1
-    assert bus.ph.write1ByteTxRx(bus.port, 11, 65, 1)[0] == sdk.COMM_RX_TIMEOUT
+    assert host.ph.write1ByteTxRx(host.port, 11, 65, 1)[0] == sdk.COMM_RX_TIMEOUT
     assert chain.servo(11).get("LED") == 1  # applied, just not acknowledged
-    assert bus.ph.read1ByteTxRx(bus.port, 11, 65) == (1, sdk.COMM_SUCCESS, 0)
+    assert host.ph.read1ByteTxRx(host.port, 11, 65) == (1, sdk.COMM_SUCCESS, 0)
 
 
-def test_reg_write_waits_for_action(bus, sdk, chain):
-    assert bus.ph.regWriteTxRx(bus.port, 13, 65, 1, [1]) == (sdk.COMM_SUCCESS, 0)
+def test_reg_write_waits_for_action(host, sdk, chain):
+    assert host.ph.regWriteTxRx(host.port, 13, 65, 1, [1]) == (sdk.COMM_SUCCESS, 0)
     assert chain.servo(13).get("LED") == 0
-    assert bus.ph.action(bus.port, sdk.BROADCAST_ID) == sdk.COMM_SUCCESS
+    assert host.ph.action(host.port, sdk.BROADCAST_ID) == sdk.COMM_SUCCESS
     time.sleep(0.01)
     assert chain.servo(13).get("LED") == 1
 
 
-def test_unplug_and_replug_the_adapter(bus, sdk, chain, tmp_path):
+def test_unplug_and_replug_the_adapter(host, sdk, chain, tmp_path):
     chain.move_by_hand(1, 1111)
     chain.unplug()
     assert not os.path.exists(chain.path)
     with pytest.raises(Exception):  # termios.error or serial.SerialException: the device is gone
         for _ in range(3):
-            bus.ph.ping(bus.port, 1)
-    bus.close()
+            host.ph.ping(host.port, 1)
+    host.close()
     chain.replug()
     assert os.path.islink(chain.path)
-    again = Bus(sdk, chain)
+    again = Host(sdk, chain)
     try:
         assert again.ph.read4ByteTxRx(again.port, 1, 132) == (1111, sdk.COMM_SUCCESS, 0)  # the servos kept their state
     finally:
@@ -566,7 +569,7 @@ def test_the_standalone_chain_serves_until_sigterm(sdk, tmp_path):
             proc.wait()
 
 
-def test_stats_count_what_was_served(bus, sdk, chain):
+def test_stats_count_what_was_served(host, sdk, chain):
     for _ in range(3):
-        bus.ph.ping(bus.port, 1)
+        host.ph.ping(host.port, 1)
     assert chain.stats.packets == 3 and chain.stats.served == 3 and chain.stats.status_sent == 3
