@@ -522,7 +522,10 @@ def test_unplug_and_replug_the_adapter(host, sdk, chain, tmp_path):
     chain.move_by_hand(1, 1111)
     chain.unplug()
     assert not os.path.exists(chain.path)
-    with pytest.raises(Exception):  # termios.error or serial.SerialException: the device is gone
+    import serial
+
+    # What a host sees when the adapter vanishes: the SDK's flush or read fails.
+    with pytest.raises((OSError, termios.error, serial.SerialException)):
         for _ in range(3):
             host.ph.ping(host.port, 1)
     host.close()
