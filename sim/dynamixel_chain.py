@@ -403,14 +403,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.baud is not None and args.baud not in BAUD_RATES.values():
         ap.error(f"--baud must be one of {sorted(BAUD_RATES.values())}")
-    specs = [ServoSpec(id=i, return_delay_us=args.return_delay_us) for i in parse_ids(args.ids)]
+    try:
+        ids = parse_ids(args.ids)
+    except ValueError:
+        ap.error(f"--ids: {args.ids!r} is not like 1-20 or 1,2,5-7")
+    if not ids or not all(0 <= i <= 252 for i in ids) or len(set(ids)) != len(ids):
+        ap.error("--ids: distinct ids from 0 to 252")
+    specs = [ServoSpec(id=i, return_delay_us=args.return_delay_us) for i in ids]
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    with EmulatedChain(specs, baudrate=args.baud, link=args.link, time_constant_s=args.time_constant,
-                       seed=args.seed) as chain:
+    chain = EmulatedChain(specs, baudrate=args.baud, link=args.link, time_constant_s=args.time_constant,
+                          seed=args.seed)
+    try:
+        chain.start()
+    except OSError as e:  # e.g. the link's folder does not exist
+        print(f"dynamixel_chain: cannot serve at {args.link}: {e.strerror}", file=sys.stderr)
+        chain.close()
+        return 1
+    with chain:
         print(chain.path, flush=True)
-        threading.Thread(target=_commands, args=(chain, sys.stdin, stop), daemon=True).start()
+        threading.Thread(target=_commands, args=(chain, sys.stdin), daemon=True).start()
         while not stop.wait(0.5):
             pass
     # What the chain served, for a bench or a curious user: one JSON line on stderr.
@@ -418,7 +431,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-def _commands(chain: EmulatedChain, stream, stop: threading.Event):
+def _commands(chain: EmulatedChain, stream):
     for line in stream:
         words = line.split()
         if not words:
