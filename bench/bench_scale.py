@@ -79,27 +79,76 @@ def _misses(rows) -> list[str]:
     return [f"{f.primitive} r={f.r:g}: var {f.var_kept_min:.2f}, phase {f.phase_min:.2f}" for f in rows if not f.ok]
 
 
-def _recognition(tm, names, raw):
-    import motion_suite as ms
-    from palro_svc.rnnpb.recognize import recognize
+# recognize.py as it was before issue 28 (three float64 passes over 81 + K PB points and refinements):
+# the side-by-side baseline of `bench_scale.py recognition`, read from the repository's history.
+BASELINE_RECOGNIZER = "656db5d4d6859cac12f5959b203d0ff0fefcee60"
+WARP = 0.15  # issue 28's variants: ±15 % time warp (±10 % amplitude, noise)
 
-    hits, wall, cpu = [], [], []
+
+def _baseline_recognizer():
+    import types
+
+    src = subprocess.run(["git", "show", f"{BASELINE_RECOGNIZER}:palro_svc/rnnpb/recognize.py"], cwd=ROOT,
+                         capture_output=True, text=True, check=True).stdout
+    mod = types.ModuleType("recognize_baseline")
+    sys.modules[mod.__name__] = mod  # dataclasses look their module up
+    exec(compile(src, "recognize_baseline", "exec"), mod.__dict__)
+    return mod
+
+
+def _recognition(tm, names, raw, mod=None, warp: float = 0.1):
+    import motion_suite as ms
+
+    recognize = (mod.recognize if mod is not None else __import__("palro_svc.rnnpb.recognize", fromlist=["x"]).recognize)
+    hits, wall, cpu, wrong = [], [], [], []
     for n, x in zip(names, raw):
-        for v in ms.variants(x, seed=sum(map(ord, n))).values():
+        for vn, v in ms.variants(x, seed=sum(map(ord, n)), warp=warp).items():
             t0, c0 = time.perf_counter(), time.process_time()
             got = recognize(tm, tm.scaling.to_net(v))
             wall.append(time.perf_counter() - t0)
             cpu.append(time.process_time() - c0)
             hits.append(got.name == n)
+            if got.name != n:
+                wrong.append(f"{n} {vn} -> {got.name}")
     refused = {n: recognize(tm, tm.scaling.to_net(ms.at_steps(n))).name == "unknown" for n in ms.UNKNOWN}
     return {"variants": len(hits), "accuracy": float(np.mean(hits)), "strangers": len(refused),
             "strangers_refused": float(np.mean(list(refused.values()))),
-            "not_refused": [n for n, ok in refused.items() if not ok],
+            "not_refused": [n for n, ok in refused.items() if not ok], "wrong": wrong, "warp": warp,
             "latency_ms_p50": 1e3 * float(np.percentile(wall, 50)), "latency_ms_p95": 1e3 * float(np.percentile(wall, 95)),
             "cpu_ms_p95": 1e3 * float(np.percentile(cpu, 95))}
 
 
-def one_k(K: int, add: bool) -> dict:
+def run_recognition(K: int, model: Path, baseline: bool = True) -> dict:
+    """Recognition of a stored model of the first K TEST gestures (trained with the defaults, as
+    `rnnpb K` trains them: `rnnpb K --save DIR` writes it), by today's recognizer and, side by side
+    in this process on the same model and variants, by the baseline (BASELINE_RECOGNIZER); each
+    calibrates the model itself first (its thresholds are its own)."""
+    import torch
+
+    import motion_suite as ms
+    from palro_svc.rnnpb import recognize as today
+    from palro_svc.rnnpb.store_format import TrainedRNNPB
+
+    torch.set_num_threads(1)
+    tm = TrainedRNNPB.from_bytes(Path(model).read_bytes())
+    names = list(tm.names)
+    if names != list(ms.generated("test", K)):
+        raise SystemExit(f"{model} is not a model of the first {K} TEST gestures")
+    raw = [ms.at_steps(n) for n in names]
+    out = {"K": K, "hidden": tm.cfg.gru_hidden, "n_pb": tm.cfg.n_pb, "iterations": len(tm.curve)}
+    for label, mod in (("today", today), *((("baseline", _baseline_recognizer()),) if baseline else ())):
+        load0, t0 = os.getloadavg()[0], time.perf_counter()
+        tm.calibration = mod.calibrate(tm, [tm.scaling.to_net(x) for x in raw])
+        cal_s = time.perf_counter() - t0
+        out[label] = {**_recognition(tm, names, raw, mod, warp=WARP), "calibration_s": cal_s,
+                      "load_avg": [load0, os.getloadavg()[0]]}
+        r = out[label]
+        print(f"K={K} {label}: {r['accuracy']:.1%} named, {r['strangers_refused']:.0%} refused, p95 "
+              f"{r['latency_ms_p95']:.0f} ms wall ({r['cpu_ms_p95']:.0f} CPU), load {r['load_avg']}", flush=True)
+    return out
+
+
+def one_k(K: int, add: bool, save: Path | None = None) -> dict:
     import torch
 
     import motion_suite as ms
@@ -126,6 +175,9 @@ def one_k(K: int, add: bool) -> dict:
     train_wall, train_cpu = time.perf_counter() - t0, time.process_time() - c0
     tm = tr.export(scaling=sc)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    if save is not None:  # for `recognition K --model FILE`
+        Path(save).mkdir(parents=True, exist_ok=True)
+        (Path(save) / f"k{K}.pt").write_bytes(tm.to_bytes())
     rows = _fidelity(tm, names, takes, sc)
     res = {
         "K": K, "names": names, "described": ms.describe("test", K), "sizes": {
@@ -164,9 +216,10 @@ def one_k(K: int, add: bool) -> dict:
     return res
 
 
-def run_rnnpb(ks: list[int], add_at: set[int]) -> None:
+def run_rnnpb(ks: list[int], add_at: set[int], save: str = "") -> None:
     for K in ks:
-        cmd = [sys.executable, __file__, "--one", str(K)] + (["--add"] if K in add_at else [])
+        cmd = [sys.executable, __file__, "--one", str(K)] + (["--add"] if K in add_at else []) + (
+            ["--save", save] if save else [])
         p = subprocess.run(cmd, cwd=ROOT, stdout=subprocess.PIPE, text=True)
         if p.returncode != 0:
             raise SystemExit(f"K={K} failed")
@@ -175,8 +228,103 @@ def run_rnnpb(ks: list[int], add_at: set[int]) -> None:
         print(f"K={K}: {res['on_target']}/{res['rows']} on target", flush=True)
 
 
+# ---------------------------------------------------------------- teach to play (issue 28)
+def run_teach(K: int = 8, base_iters: int = 0) -> dict:
+    """`palro teach record NEW --choreo FILE --learn` on a running stack whose latest model knows the
+    first K TEST gestures: from the end of the take to the generator's first target of the new
+    primitive, and where the time went; then every primitive of the new model judged at r = 0 and
+    r = 0.3 against its take (the new one: the take the recorder recorded from the robot). Side by
+    side on the same stack and base model: the path of before, `palro train --from BASE NEW` with
+    its length (0.3 of a full training) followed by `palro generate`, two commands timed from start
+    to end. The new gesture is the next TEST gesture (K + 1-th), played by the emulated robot from
+    a keyframe choreography written from the motion suite."""
+    import tempfile
+
+    import motion_suite as ms
+    from palro.v1 import trainer_pb2
+    from palro_svc import bus
+    from palro_svc.jobs.stack import PALRO, LocalStack
+    from palro_svc.recorder.client import TakesClient
+    from palro_svc.rnnpb.config import sized_for
+    from palro_svc.trainer.client import start_training
+    from palro_svc.trainer.models import fetch_model
+
+    names = list(ms.generated("test", K + 1))
+    new, names = names[K], names[:K]
+    tmp = Path(tempfile.mkdtemp(prefix="bench-scale-teach-"))
+    (tmp / f"{new}.toml").write_text(ms.choreo_toml(new))
+    res: dict = {"K": K, "names": names, "new": new, "when": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    with LocalStack(tmp / "logs") as stack:
+        env = dict(stack.env, PALRO_DATA=str(tmp / "data"))
+        for svc in ("sim", "recorder", "trainer", "generator"):
+            stack.start(svc, extra_env={"PALRO_DATA": str(tmp / "data")})
+        with bus.open_session(stack.bus_config) as s:
+            stack.wait_alive(s, ["sim", "recorder", "trainer", "generator"], timeout=120)
+            takes = TakesClient(s, "r1", timeout=15.0)
+            for n in names:
+                t, x = ms.gesture(n)
+                takes.put_arrays(n, t, x, list(ms.NAMES), overwrite=True)
+            t_base = time.monotonic()
+            job = start_training(s, trainer_pb2.TrainRequest(takes=names, robot="r1", preset="exp1", iterations=base_iters,
+                                                             name=f"base{K}"))
+            if job.state != "done":
+                raise SystemExit(f"training {job.job_id} {job.state}: {job.error}")
+            res["base"] = {"model": job.model_id, "iterations": job.iteration, "wall_s": time.monotonic() - t_base}
+            print(f"base {job.model_id}: {job.iteration} it, {res['base']['wall_s']:.0f} s", file=sys.stderr, flush=True)
+
+        def timed(*args, timeout=900):
+            load0, t0 = os.getloadavg(), time.monotonic()
+            p = subprocess.run(PALRO + list(args), env=env, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+            if p.returncode != 0:
+                raise SystemExit(f"palro {' '.join(args)} failed: {p.stdout}{p.stderr}")
+            return p.stdout, time.monotonic() - t0, [load0[0], os.getloadavg()[0]]
+
+        out, wall, load = timed("teach", "record", new, "--choreo", str(tmp / f"{new}.toml"), "--learn", "--model",
+                                job.model_id)
+        import re
+
+        flat = " ".join(out.split())
+        m = re.search(r"model (\S+) learned \S+ \((\d+) iterations.*?model stored ([\d.]+) s, -> first target of \S+ "
+                      r"([\d.]+) s, played to its end at ([\d.]+) s \(job queued and started ([\d.]+) s, iterations "
+                      r"([\d.]+) s, calibration and store ([\d.]+) s, generator to its first segment ([\d.]+) s, "
+                      r"transition to the start pose ([\d.]+) s\)", flat)
+        if not m:
+            raise SystemExit(f"unexpected output: {out}")
+        g = m.groups()
+        res["teach"] = {"model": g[0], "iterations": int(g[1]), "model_s": float(g[2]), "first_target_s": float(g[3]),
+                        "played_s": float(g[4]), "queued_started_s": float(g[5]), "iterations_s": float(g[6]),
+                        "calibration_store_s": float(g[7]), "generator_s": float(g[8]), "transition_s": float(g[9]),
+                        "command_wall_s": wall, "load_avg": load, "output": out[-1500:]}
+        print(f"teach: first target {g[3]} s ({g[5]}/{g[6]}/{g[7]}/{g[8]}/{g[9]}), load {load}", file=sys.stderr, flush=True)
+        # the path of before, side by side: two commands, the incremental length of before
+        old_iters = round(0.3 * sized_for(K + 1)["max_iters"])
+        out1, w1, l1 = timed("train", "--from", job.model_id, new, "--primitive", f"{new}_before", "--iterations",
+                             str(old_iters))
+        out2, w2, l2 = timed("generate", "latest", f"{new}_before", "-o", str(tmp / "before.csv"))
+        res["before"] = {"iterations": old_iters, "train_wall_s": w1, "generate_wall_s": w2, "total_s": w1 + w2,
+                         "load_avg": l1 + l2}
+        print(f"before: {w1:.1f} + {w2:.1f} s, load {l1 + l2}", file=sys.stderr, flush=True)
+        with bus.open_session(stack.bus_config) as s:
+            base_m, new_m = fetch_model(s, job.model_id), fetch_model(s, res["teach"]["model"])
+            before_m = fetch_model(s, "latest")
+    for label, mdl in (("base", base_m), ("teach", new_m), ("before", before_m)):
+        rows = _fidelity_of(mdl.net)
+        res[label]["on_target"] = sum(f.ok for f in rows)
+        res[label]["rows"] = len(rows)
+        res[label]["misses"] = _misses(rows)
+        res[label]["new_on_target"] = sum(f.ok for f in rows if f.primitive in (new, f"{new}_before"))
+        res[label]["old_on_target"] = sum(f.ok for f in rows if f.primitive in names)
+    return res
+
+
+def _fidelity_of(tm):
+    """Fidelity rows (r = 0, 0.3) of every primitive of a stored model against the take it carries."""
+    takes = [t.double().numpy() for t in tm.takes]
+    return _fidelity(tm, list(tm.names), takes, tm.scaling)
+
+
 # ---------------------------------------------------------------- BPTT speed at several K
-def run_speed() -> None:
+def run_speed(ks=(8, 16, 32)) -> None:
     """bench_rnnpb's side-by-side timing (hand BPTT with its workspace against the batched autograd
     loop of the same GRU-PB, interleaved rounds, same process) on Experiment I and on 8 and 16
     generated gestures with the sizes the rule gives them."""
@@ -188,15 +336,20 @@ def run_speed() -> None:
 
     torch.set_num_threads(1)
     names, takes, *_ = bench_rnnpb.load_data()
-    out = {"exp1 (K=4, H=64)": bench_rnnpb.bench_gru_speed(names, takes)}
-    for K in (8, 16):
-        ns = list(ms.generated("test", K))
-        H = sized_for(K)["gru_hidden"]
-        out[f"suite K={K} (H={H})"] = bench_rnnpb.bench_gru_speed(ns, [ms.to_scaled(ms.at_steps(n)) for n in ns],
-                                                                  overrides={"gru_hidden": H, "n_pb": sized_for(K)["n_pb"]})
+    load0 = os.getloadavg()[0]
+    out = {}
+    for dtype in ("float64", "float32"):  # issue 28: float32 for both, side by side with float64 for both
+        out[f"exp1 (K=4, H=64) {dtype}"] = bench_rnnpb.bench_gru_speed(names, takes, overrides={"dtype": dtype})
+        for K in ks:
+            ns = list(ms.generated("test", K))
+            sz = sized_for(K)
+            out[f"suite K={K} (H={sz['gru_hidden']}) {dtype}"] = bench_rnnpb.bench_gru_speed(
+                ns, [ms.to_scaled(ms.at_steps(n)) for n in ns],
+                overrides={"gru_hidden": sz["gru_hidden"], "n_pb": sz["n_pb"], "dtype": dtype})
     for k, v in out.items():
+        v["dtype"] = k.split()[-1]
         print(k, f"{v['autograd_ms_per_iter']:.1f} vs {v['hand_ms_per_iter']:.1f} ms: {v['speedup']:.1f}x", flush=True)
-    _merge("speed", {"results": out, "load_avg": os.getloadavg()[0]})
+    _merge("speed", {"results": out, "load_avg": [load0, os.getloadavg()[0]]})
 
 
 # ---------------------------------------------------------------- composition
@@ -609,15 +762,23 @@ GAPS = """## Goals not met, and why (measured)
 
 def main(argv: list[str]) -> None:
     if argv[:1] == ["--one"]:
-        print(json.dumps(one_k(int(argv[1]), "--add" in argv), default=float))
+        print(json.dumps(one_k(int(argv[1]), "--add" in argv,
+                               Path(argv[argv.index("--save") + 1]) if "--save" in argv else None), default=float))
         return
     RESULTS.mkdir(parents=True, exist_ok=True)
     what = argv[0] if argv else "render"
     if what == "rnnpb":
         ks = [int(a) for a in argv[1:] if a.isdigit()] or [4, 8, 16]
-        run_rnnpb(ks, add_at={8})
-    elif what == "speed":
-        run_speed()
+        run_rnnpb(ks, add_at={8}, save=argv[argv.index("--save") + 1] if "--save" in argv else "")
+    elif what == "recognition":  # recognition K --model FILE [--no-baseline]
+        K = int(argv[1])
+        res = run_recognition(K, Path(argv[argv.index("--model") + 1]), baseline="--no-baseline" not in argv)
+        _merge("recognition", {**json.loads(OUT.read_text()).get("recognition", {}), str(K): res} if OUT.exists()
+               else {str(K): res})
+    elif what == "speed":  # speed [K ...]
+        run_speed(tuple(int(a) for a in argv[1:]) or (8, 16, 32))
+    elif what == "teach":  # teach [K]: palro teach record NEW --learn on a stack that knows K TEST gestures
+        _merge("teach", run_teach(int(argv[1]) if len(argv) > 1 else 8))
     elif what == "robot":  # robot [--design step|position] [--seconds S]: on the emulated robot, 8 x 10
         design = argv[argv.index("--design") + 1] if "--design" in argv else "step"
         seconds = float(argv[argv.index("--seconds") + 1]) if "--seconds" in argv else 1.5

@@ -123,12 +123,21 @@ def record(
     max_duration: Annotated[float, typer.Option(help="stop a hand-taught take after this many s (0: by key)")] = 0.0,
     teach_mode: Annotated[bool, typer.Option("--teach-mode/--no-teach-mode",
                           help="put the robot in teach mode for a hand-taught take")] = True,
+    learn: Annotated[bool, typer.Option("--learn", help="then teach the take to the model (--model) as one more "
+                     "primitive and have the robot play it on its own (r = 0)")] = False,
+    into: Annotated[str, typer.Option("--model", help="with --learn: the model to add the take to (id or latest)")]
+    = "latest",
+    iterations: Annotated[int, typer.Option(help="with --learn: training iterations (0: the teach default, "
+                          "docs/rnnpb.md)")] = 0,
     *, bus: busmod.BusConfig,
 ) -> None:
-    """Record a demonstration: a choreography played by the robot, or taught by hand."""
+    """Record a demonstration: a choreography played by the robot, or taught by hand; with --learn,
+    add it to the current model and play it back."""
     from palro_svc.recorder.take_file import check_name
     from palro_svc.recorder.client import TakesClient, RecorderClient
     from palro_svc.robot.client import RobotClient
+
+    import time
 
     check_name(name)
     with busmod.open_session(bus) as session, RobotClient(session, bus.robot, source="choreo") as robot:
@@ -147,6 +156,7 @@ def record(
             meta = _record_choreo(rc, robot, model, name, choreo, notes, tag or [], overwrite, rate)
         else:
             meta = _record_by_hand(rc, robot, model, name, notes, tag or [], overwrite, max_duration, teach_mode)
+        t_end = time.monotonic()  # the take is saved: from here a person waits to see it played
     if not console.is_terminal:
         console.line()  # the live view's last frame ends without a newline there
     if meta is None:
@@ -155,6 +165,53 @@ def record(
     flags = f" [yellow]flags: {', '.join(meta.flags)}[/]" if meta.flags else ""
     console.print(f"saved [bold]{meta.name}[/]: {meta.samples} samples, {meta.duration_s:.2f} s, "
                   f"{meta.rate_hz:.1f} Hz, {len(meta.joint_names)} joints{flags}")
+    if learn:
+        _learn_and_play(bus, meta.name, into, iterations, t_end)
+
+
+@teach_app.command("learn")
+@bus_command
+def learn_take(
+    name: Annotated[str, typer.Argument(help="a recorded take")],
+    model: Annotated[str, typer.Option("--model", help="the model to add the take to (id or latest)")] = "latest",
+    iterations: Annotated[int, typer.Option(help="training iterations (0: the teach default, docs/rnnpb.md)")] = 0,
+    *, bus: busmod.BusConfig,
+) -> None:
+    """Teach a recorded take to the model as one more primitive and have the robot play it (r = 0)."""
+    import time
+
+    _learn_and_play(bus, name, model, iterations, time.monotonic())
+
+
+def _learn_and_play(bus, take: str, model: str, iterations: int, t_end: float) -> None:
+    """`teach_to_play` with a progress line per wait: the training job, then the play."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from palro_svc.trainer.client import teach_to_play
+
+    with busmod.open_session(bus) as session, Progress(
+            TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[what]}"),
+            TimeElapsedColumn(), console=console) as progress:
+        task = progress.add_task(f"learning {take}", total=None, what="asking the trainer")
+
+        def on_training(st) -> None:
+            done = st.iterations and st.iteration >= st.iterations
+            what = (f"{st.job_id}: {'calibrating recognition, storing the model' if done else st.state}, "
+                    f"iteration {st.iteration}/{st.iterations}, rmse {st.rmse:.4f}"
+                    + (f", adding to {st.from_model}" if st.from_model else ""))
+            progress.update(task, completed=st.iteration, total=st.iterations or None, what=what)
+
+        def on_play(g) -> None:
+            if g.model_id and g.state != "idle":
+                progress.update(task, description=f"playing {take}", completed=g.progress, total=1.0,
+                                what=f"{g.state} {g.primitive} (model {g.model_id}, r = 0)")
+
+        res = teach_to_play(session, bus.robot, take, model, iterations=iterations, t_take_end=t_end,
+                            on_training=on_training, on_play=on_play)
+    console.print(f"model [bold]{res.model_id}[/] learned {take} ({res.job.iteration} iterations, from "
+                  f"{res.job.from_model}); end of the take -> model stored {res.model_s:.1f} s, -> first target of "
+                  f"{take} {res.first_target_s:.1f} s, played to its end at {res.played_s:.1f} s")
+    console.print(f"  ({res.breakdown()})", highlight=False)
 
 
 def _record_choreo(rc, robot, model, name, path: Path, notes, tags, overwrite, rate):

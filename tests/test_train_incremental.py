@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from palro_svc.rnnpb import gru
-from palro_svc.rnnpb.config import INCREMENTAL_FRACTION, config_from_preset, sized_for
+from palro_svc.rnnpb.config import INCREMENTAL_ITERS, config_from_preset, incremental_iters, sized_for
 from palro_svc.rnnpb.data import JointScaling
 from palro_svc.rnnpb.errors import RNNPBError
 from palro_svc.rnnpb.generate import generate
@@ -55,7 +55,8 @@ def base():
 def test_an_extension_starts_where_the_model_is_and_adds_the_new_take_last(base):
     te = extend(base, scaled("bow"), ["bow"])
     assert te.names == ["shrug", "head_sweep", "bow"]
-    assert te.cfg.max_iters == round(INCREMENTAL_FRACTION * sized_for(3)["max_iters"])
+    assert te.cfg.max_iters == INCREMENTAL_ITERS == incremental_iters(3, 1)
+    assert incremental_iters(9, 2) == 2 * INCREMENTAL_ITERS and incremental_iters(2, 20) == sized_for(2)["max_iters"]
     assert dataclasses.replace(te.cfg, max_iters=base.cfg.max_iters) == base.cfg  # the model's recipe otherwise
     # before any iteration the old primitives move exactly as in the model (the normalisation of all
     # three takes is absorbed by the weights; the PB internal values invert eq. (1))
@@ -63,7 +64,12 @@ def test_an_extension_starts_where_the_model_is_and_adds_the_new_take_last(base)
     for k, x in enumerate(scaled("shrug", "head_sweep")):
         want = generate(base.model, base.pb[k].numpy(), x[0], len(x))
         assert np.allclose(generate(te.model, pbs[k].numpy(), x[0], len(x)), want, atol=1e-6)
-    assert float((pbs[2] - 0.5).abs().max()) < 0.4  # the new PB starts near the centre, away from the corners
+    # the new PB starts at a free point of the grid, away from the learned PBs, where the sigmoid still has a slope
+    levels = torch.tensor(Trainer.FREE_PB_LEVELS, dtype=pbs.dtype)
+    assert all(float((levels - v).abs().min()) < 1e-9 for v in pbs[2])
+    assert float((pbs[:2] - pbs[2]).norm(dim=1).min()) >= Trainer.FREE_PB_MIN_DIST
+    centre = extend(base, scaled("bow"), ["bow"], new_pb="centre").pb_vectors().detach()
+    assert float((centre[2] - 0.5).abs().max()) < 0.4  # the option of before: random near the centre
     assert not torch.equal(te.model.x_scale, base.model.x_scale)  # the bow moves joints the others keep still
 
 
@@ -111,15 +117,15 @@ def _on_target(tm, names):
 
 @pytest.mark.timeout(400)
 def test_a_model_taught_one_more_primitive_keeps_the_old_on_target_and_learns_the_new():
-    """Measured: the sweep and the shrug (800 iterations, on target) taught a bow with the default
-    incremental length (0.3 × 4000 = 1200 iterations of the three, ~10 s of one core): 6/6 on target."""
+    """The sweep and the shrug (800 iterations, on target) taught a bow with the default incremental
+    length (INCREMENTAL_ITERS of the three from a free PB start, ~3 s of one core): 6/6 on target."""
     names = ["shrug", "head_sweep"]
     tr = Trainer(config_from_preset("exp1", max_iters=800), scaled(*names), names)
     tr.run()
     tm = tr.export(scaling=SC, calibrate=False)
     assert all(f.ok for f in _on_target(tm, names).values())
     te = extend(tm, scaled("bow"), ["bow"])
-    assert te.cfg.max_iters == 1200
+    assert te.cfg.max_iters == 400
     te.run()
     after = _on_target(te.export(scaling=SC, calibrate=False), names + ["bow"])
     assert all(f.ok for f in after.values()), [f.line() for f in after.values() if not f.ok]

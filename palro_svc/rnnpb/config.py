@@ -150,8 +150,18 @@ GRU_N_PB = 4
 SIZE_BASE_K = 6
 SIZE_BASE = dict(gru_hidden=64, n_pb=GRU_N_PB, max_iters=4000)
 ITERS_PER_EXTRA_PRIMITIVE = 200
-# Adding primitives to a trained model (train.extend): this fraction of a full training's iterations.
+# Adding primitives to a trained model (train.extend): INCREMENTAL_ITERS iterations per new take, all the
+# old takes rehearsed in every one, from the model's weights and a free PB start (issue 28, docs/rnnpb.md
+# "Teach to play"; DEV K = 8 + 1: 400 put 18/18 primitive × r on target). Before: 0.3 of a full training
+# (INCREMENTAL_FRACTION; 1380 iterations at K = 9), the bench's side-by-side baseline.
+INCREMENTAL_ITERS = 400
 INCREMENTAL_FRACTION = 0.3
+
+
+def incremental_iters(K: int, k_new: int) -> int:
+    """Iterations of teaching a trained model k_new more primitives (K in all), never more than a
+    full training of the K (`sized_for`)."""
+    return max(1, min(INCREMENTAL_ITERS * k_new, sized_for(K)["max_iters"]))
 
 
 def sized_for(K: int) -> dict:

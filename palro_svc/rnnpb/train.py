@@ -28,7 +28,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from palro_svc.rnnpb.config import INCREMENTAL_FRACTION, RNNPBConfig, make_config, sized_for, stored_config
+from palro_svc.rnnpb.config import RNNPBConfig, incremental_iters, make_config, stored_config
 from palro_svc.rnnpb.data import pad_sequences
 from palro_svc.rnnpb.errors import RNNPBError
 from palro_svc.rnnpb.fidelity import PHASE_MIN, VAR_BAND, fidelity
@@ -95,9 +95,12 @@ class Trainer:
     sequences: list of (T_k, N) arrays in scaled units, one per primitive.
     """
 
-    def __init__(self, cfg: RNNPBConfig, sequences, names=None, device: str | torch.device = "cpu", base=None):
+    def __init__(self, cfg: RNNPBConfig, sequences, names=None, device: str | torch.device = "cpu", base=None,
+                 new_pb: str = "free"):
         """base: a TrainedRNNPB (GRU) whose primitives are the first len(base.names) sequences: training
-        starts from its weights and PBs instead of from scratch (`extend`)."""
+        starts from its weights and PBs instead of from scratch (`extend`); new_pb: where the new
+        primitives' PBs start, "free" (the best free point, `_free_pb_start`) or "centre" (random
+        near the centre, as a primitive trained from scratch)."""
         if cfg.num_threads > 0:
             torch.set_num_threads(cfg.num_threads)  # tiny matrices: threading only adds overhead
         self.cfg, self.device = cfg, torch.device(device)
@@ -123,7 +126,7 @@ class Trainer:
                   ).expand(K, S_u, cfg.n_pb).clone().to(self.device)  # (K,S|1,P), constant over t at start
         self.du = torch.zeros_like(self.u)
         if base is not None:
-            self._start_from(base)
+            self._start_from(base, new_pb)
         if self.gru:  # Adam on the weights and on the PB (docs/rnnpb.md); loss weighted per primitive and joint
             self.u.requires_grad_(True)
             self.params = list(self.model.parameters())
@@ -142,9 +145,9 @@ class Trainer:
         self.best: dict | None = None  # closed-loop selection (gru_select_every): score, iteration, weights, u
 
     @torch.no_grad()
-    def _start_from(self, base) -> None:
-        """Weights and the old primitives' PBs from the trained model `base` (the new ones keep the
-        random start near the centre of the PB space, away from the learned corners)."""
+    def _start_from(self, base, new_pb: str = "free") -> None:
+        """Weights and the old primitives' PBs from the trained model `base`; the new ones start at
+        the best free PB point (new_pb "free") or keep the random start near the centre ("centre")."""
         c, bc = self.cfg, base.cfg
         if not self.gru or bc.cell != "gru":
             raise RNNPBError("only a GRU model (cell 'gru') can be taught more primitives; retrain the others")
@@ -160,6 +163,41 @@ class Trainer:
         self.model.renormalize(mean, scale)
         pb = base.pb.to(self.device, self.dtype).clamp(1e-4, 1 - 1e-4)
         self.u[:k_old] = (torch.log(pb / (1 - pb)) / c.alpha_pb)[:, None, :]  # eq. (1) inverted
+        if new_pb == "free":
+            self._free_pb_start(k_old)
+        elif new_pb != "centre":
+            raise RNNPBError(f"new_pb must be 'free' or 'centre', not {new_pb!r}")
+
+    # PB outputs a new primitive may start from (per PB node), and how far from every learned PB.
+    FREE_PB_LEVELS = (0.15, 0.5, 0.85)
+    FREE_PB_MIN_DIST = 0.3
+
+    @torch.no_grad()
+    def _free_pb_start(self, k_old: int) -> None:
+        """Start each new primitive's PB where the trained network already plays something like its
+        take: of the grid FREE_PB_LEVELS^P, the points at least FREE_PB_MIN_DIST from every learned
+        (and already placed new) PB are rolled out closed loop (eq. (7), r = 0) from the take's first
+        frame in one batch, and the one closest to the take is the start (u by eq. (1) inverted).
+        Why (issue 28): from the centre the new PB first has to travel, and on the way it passes
+        the old primitives' PBs, whose motions it drags along; a free point that already moves like
+        the take leaves fewer iterations to the teach-to-play path. Off the corners (0.15/0.85),
+        where eq. (1)'s sigmoid still has a slope for the PB to move."""
+        c, m = self.cfg, self.model
+        lv = torch.tensor(self.FREE_PB_LEVELS, dtype=self.dtype, device=self.device)
+        grid = torch.cartesian_prod(*([lv] * c.n_pb)).reshape(-1, c.n_pb)  # (G,P)
+        taken = m.pb_output(self.u[:k_old, 0])  # (k_old,P)
+        for k in range(k_old, self.X.shape[0]):
+            far = torch.cdist(grid, taken).min(1).values >= self.FREE_PB_MIN_DIST
+            cand = grid[far] if bool(far.any()) else grid
+            n = int(self.lengths[k])
+            X = self.X[k: k + 1, :n].expand(cand.shape[0], -1, -1).contiguous()  # (B,T,N)
+            W4x, W4h, bias, Wo, bo, h0 = gru.effective(m, cand)
+            Y = gru.forward(W4x, W4h, bias, Wo, bo, h0, X, 0.0)[4]  # (S,B,N)
+            w = gru.loss_weights(self.X[k: k + 1], self.lengths[k: k + 1], c.gru_loss_floor)[0]  # (N,) as training
+            err = (((Y - X.transpose(0, 1)[1:]) ** 2) * w).mean((0, 2))  # (B,)
+            pb = cand[int(torch.argmin(err))]
+            self.u[k] = (torch.log(pb / (1 - pb)) / c.alpha_pb)[None, :]
+            taken = torch.cat([taken, pb[None]])
 
     # -- schedules ------------------------------------------------------------
     def teacher_ratio(self, it: int) -> float:
@@ -368,11 +406,11 @@ class Trainer:
 
 
 def extend(base, sequences, names, max_iters: int | None = None, cfg: RNNPBConfig | None = None,
-           **overrides) -> Trainer:
+           new_pb: str = "free", **overrides) -> Trainer:
     """A Trainer that teaches the trained GRU model `base` new primitives (docs/rnnpb.md,
     "Adding primitives"): the new takes (scaled, one per primitive) are trained together with the
     model's own takes (which it carries), starting from its weights and PBs, for
-    INCREMENTAL_FRACTION of the iterations a training of all of them from scratch would take
+    `incremental_iters` (INCREMENTAL_ITERS per new take)
     (`sized_for`), unless max_iters is given. The closed-loop selection scores every primitive, old
     and new, so the stored weights are the latest snapshot with the most of all of them on target.
     cfg: the whole config instead (a resumed job's)."""
@@ -388,6 +426,6 @@ def extend(base, sequences, names, max_iters: int | None = None, cfg: RNNPBConfi
     old = [t.to(torch.float64).numpy() for t in base.takes]
     K = len(old) + len(names)
     if cfg is None:
-        iters = max_iters or max(1, round(INCREMENTAL_FRACTION * sized_for(K)["max_iters"]))
+        iters = max_iters or incremental_iters(K, len(names))
         cfg = make_config(dataclasses.asdict(base.cfg), **{"max_iters": iters, **overrides})
-    return Trainer(cfg, old + list(sequences), list(base.names) + names, base=base)
+    return Trainer(cfg, old + list(sequences), list(base.names) + names, base=base, new_pb=new_pb)

@@ -244,7 +244,7 @@ class TrainerService:
             raise BadRequest("overrides must be a JSON object")
         k_all = len(req.takes) + (len(base.info.primitives) if base is not None else 0)
         gru = base is not None or overrides.get("cell", "elman" if optimizer == "paper" else "gru") == "gru"
-        iterations = req.iterations or self._default_iterations(preset, k_all, base is not None, gru)
+        iterations = req.iterations or self._default_iterations(preset, k_all, len(req.takes) if base else 0, gru)
         robot_id = req.robot or self.config.robot
         robot = fetch_robot(self.session, robot_id)
         joints = list(req.joints) or PRESET_JOINTS[preset] or list(robot.names)
@@ -341,12 +341,14 @@ class TrainerService:
         return _Base(blob.info, net, blob.data)
 
     @staticmethod
-    def _default_iterations(preset: str, k: int, extend: bool, gru: bool) -> int:
-        from palro_svc.rnnpb.config import INCREMENTAL_FRACTION, config_from_preset, sized_for
+    def _default_iterations(preset: str, k: int, k_new: int, gru: bool) -> int:
+        """k primitives in all; k_new > 0: of them, the new ones taught to a stored model."""
+        from palro_svc.rnnpb.config import config_from_preset, incremental_iters, sized_for
 
-        if gru and (preset == "exp1" or extend):  # the sizing rule (docs/rnnpb.md); exp2 keeps its length
-            full = sized_for(k)["max_iters"]
-            return max(1, round(INCREMENTAL_FRACTION * full)) if extend else full
+        if gru and k_new:  # teaching a model more primitives (docs/rnnpb.md, "Teach to play")
+            return incremental_iters(k, k_new)
+        if gru and preset == "exp1":  # the sizing rule (docs/rnnpb.md); exp2 keeps its length
+            return sized_for(k)["max_iters"]
         return config_from_preset(preset).max_iters
 
     def _find(self, job_id: str) -> trainer_pb2.JobStatus:
