@@ -195,3 +195,17 @@ def test_control_loop_keeps_its_deadlines_beside_training_renders_clients_and_a_
     assert late <= MAX_LATE_STATES, report
     if overruns is not None:
         assert overruns <= MAX_LOOP_OVERRUNS, report
+
+
+@pytest.mark.parametrize("field", ["yaw", "pitch", "distance"])
+@pytest.mark.parametrize("value", [float("nan"), float("inf"), float("-inf")])
+def test_render_with_a_non_finite_angle_or_distance_is_bad_request_not_internal(field, value):
+    """The contract (proto/README.md): a value out of range is bad_request;
+    it was `internal` ("yaw and pitch must be finite") for yaw and pitch."""
+    from palro_svc.errors import BadRequest
+    from palro_svc.robot.node import NodeConfig, RobotNode
+    from palro_svc.robot.skeleton import SkeletonBackend
+
+    node = RobotNode(SkeletonBackend(), KEYS, NodeConfig())
+    with pytest.raises(BadRequest, match="finite|positive"):
+        node._handle_render(robot_pb2.RenderRequest(**{field: value}))
