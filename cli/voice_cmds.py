@@ -62,6 +62,17 @@ def listen(
     reward_check: Annotated[bool, typer.Option("--reward-check/--no-reward-check",
                                                help="sphinx: refuse a reward the keyword spotter hears as the "
                                                "opposite reward (docs/voice.md)")] = True,
+    verify: Annotated[str, typer.Option(help="whisper: publish a reward only when Whisper (trained on recorded "
+                                        "speech; pip install 'palro[whisper]') scores its phrase above the near "
+                                        "words; empty: no verifier (docs/voice.md)")] = "",
+    verify_model: Annotated[Optional[str], typer.Option(help="the verifier's Whisper model: a CTranslate2 model "
+                                                        "directory, or a name in the Hugging Face cache "
+                                                        "(default $PALRO_WHISPER_MODEL, else tiny.en)")] = None,
+    verify_margin: Annotated[Optional[float], typer.Option(help="nats by which the reward's phrase must beat the "
+                                                           "best competitor (default: the tuned value)")] = None,
+    explain: Annotated[Optional[list[Path]], typer.Option("--explain", help="show what each recogniser heard in "
+                                                          "these WAV files, their scores, and why each utterance "
+                                                          "was accepted or refused (nothing is published)")] = None,
     bus: busmod.BusConfig,
 ) -> None:
     """Listen to the instructor: spoken good/bad become Rewards, instructions Instructions, on the bus.
@@ -88,7 +99,15 @@ def listen(
     if (files or [])[:1] == [Path("enroll")]:
         return _enroll(vocab, user or "default", list(wav or []) + list(files[1:]), wav_dir, device, repeats)
     files = audio.wav_files(given, wav_dir) if (given or wav_dir) else []
-    rc = RecognizerConfig(threshold=threshold, engine=engine, user=user, reward_check=reward_check)
+    rc = RecognizerConfig(threshold=threshold, engine=engine, user=user, reward_check=reward_check,
+                          verify=verify, verify_model=verify_model, verify_margin=verify_margin)
+    if verify == "whisper":
+        from palro_svc.voice.whisper import resolve_model
+
+        # Before anything else: a model that cannot be had here is one line, not a bus warning first.
+        rc.verify_model = str(resolve_model(verify_model))
+    if explain:
+        return _explain(list(explain) + files, vocab, rc, as_json)
     setup_logging("listener")
     stop = install_stop_signals()
 
@@ -105,7 +124,8 @@ def listen(
             print(json.dumps({"file": h.source.removeprefix("wav:"), "text": r.text or None, "heard": r.heard or None,
                               "kind": r.kind or None, "confidence": round(r.confidence, 3), "published": h.published or None,
                               "reason": r.reason or None, "start_s": round(r.start_s, 3), "end_s": round(r.end_s, 3),
-                              "latency_ms": None if h.latency_ms != h.latency_ms else round(h.latency_ms, 1)}), flush=True)
+                              "latency_ms": None if h.latency_ms != h.latency_ms else round(h.latency_ms, 1),
+                              **_checks(r)}), flush=True)
         else:
             what = h.published or f"nothing ({r.reason})"
             console.print(f"{h.source}: heard {r.heard!r} ({r.confidence:.2f}) -> {what}", highlight=False)
@@ -114,6 +134,30 @@ def listen(
                          wav=files, watch=watch, device=device, realtime=realtime, task=task)
     with _progress() as progress:
         run(cfg, stop, show, progress)
+
+
+def _checks(r) -> dict:
+    """The reward check's and the verifier's view, for the JSON line (the whole of it: --explain)."""
+    out = {}
+    if "reward_check" in r.notes:
+        out["reward_check"] = r.notes["reward_check"]
+    if "verifier" in r.notes:
+        v = r.notes["verifier"]
+        out["verifier"] = {k: v[k] for k in ("agreed", "margin", "best", "competitor", "whisper_heard", "ms")}
+    return out
+
+
+def _explain(files: list[Path], vocab, rc, as_json: bool) -> None:
+    """`palro listen --explain FILE`: each recogniser's view of each utterance (palro_svc/voice/explain.py)."""
+    from palro_svc.voice.explain import explain, render
+
+    for path in files:
+        rows = explain(path, vocab, rc)
+        if as_json:
+            for d in rows:
+                print(json.dumps(d), flush=True)
+        else:
+            render(rows, console)
 
 
 @contextlib.contextmanager

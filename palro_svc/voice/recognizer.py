@@ -146,6 +146,15 @@ class RecognizerConfig:
     """sphinx: refuse a reward the keyword spotter hears as the opposite
     reward (RewardChecked). On speech neither was tuned on the grammar gives
     rewards of the wrong sign, the spotter almost never does (docs/voice.md)."""
+    verify: str = ""
+    """"whisper": publish a reward only when Whisper, trained on recorded
+    speech, scores its phrase above the near words (palro_svc/voice/verify.py;
+    needs `pip install 'palro[whisper]'`). "": no verifier."""
+    verify_model: str | None = None
+    """The verifier's model: a CTranslate2 Whisper directory, or a name in the
+    Hugging Face cache or downloadable (None: $PALRO_WHISPER_MODEL, else tiny.en)."""
+    verify_margin: float | None = None
+    """Nats by which the reward's phrase must beat the best competitor (None: the tuned value)."""
 
 
 @dataclass
@@ -161,6 +170,7 @@ class Result:
     end_s: float
     frames: int
     features: tuple[float, ...] = ()   # FEATURES of the segment (empty if nothing was heard)
+    notes: dict = field(default_factory=dict)   # what each check saw: "reward_check", "verifier" (--explain)
 
 
 def check_threshold(value: float | None, default: float) -> float:
@@ -420,6 +430,8 @@ class RewardChecked:
         if res.accepted and res.kind in ("good", "bad") and len(x):
             q = self.checker.scores(x)
             same, other = (self._good, self._bad) if res.kind == "good" else (self._bad, self._good)
+            res.notes["reward_check"] = {"good": round(float(q[self._good].sum()), 4),
+                                         "bad": round(float(q[self._bad].sum()), 4)}
             if q[other].sum() > q[same].sum():
                 res.accepted, res.text, res.kind, res.reason = False, "", "", "opposite reward"
         return res
@@ -433,13 +445,22 @@ class RewardChecked:
 def make_recognizer(vocab: Vocabulary, cfg: RecognizerConfig | None = None, progress=None):
     """The recogniser `cfg.engine` names."""
     cfg = cfg or RecognizerConfig()
+    if cfg.verify not in ("", "whisper"):
+        raise BadRequest(f"unknown verifier {cfg.verify!r}: use whisper")
     if cfg.engine == "kws" or cfg.user:
-        return KwsRecognizer(vocab, cfg, progress=progress)
-    if cfg.engine == "sphinx":
+        rec = KwsRecognizer(vocab, cfg, progress=progress)
+    elif cfg.engine == "sphinx":
         rec = Recognizer(vocab, cfg)
         checker = reward_checker(rec.vocab) if cfg.reward_check else None
-        return RewardChecked(rec, checker) if checker is not None else rec
-    raise BadRequest(f"unknown recogniser {cfg.engine!r}: use kws or sphinx")
+        rec = RewardChecked(rec, checker) if checker is not None else rec
+    else:
+        raise BadRequest(f"unknown recogniser {cfg.engine!r}: use kws or sphinx")
+    if cfg.verify == "whisper":
+        from palro_svc.voice.verify import DEFAULT_MARGIN, Verified, Verifier
+
+        margin = DEFAULT_MARGIN if cfg.verify_margin is None else cfg.verify_margin
+        rec = Verified(rec, Verifier(rec.vocab, cfg.verify_model, margin))
+    return rec
 
 
 def reward_checker(vocab: Vocabulary) -> KwsRecognizer | None:
