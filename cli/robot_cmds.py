@@ -105,6 +105,10 @@ def _status_view(alive, model, state, rate, status) -> Group:
                     f"{status.targets_rejected} refused  rtf {status.realtime_factor:.2f}")
         if status.watchdog_holding:
             head.append("  watchdog holding", style="yellow")
+        if status.estopped:
+            head.append("  ESTOP (torque off; set a mode to end it)", style="bold red")
+        for fault in status.faults:  # a servo bus's faults (proto/README.md, RobotStatus)
+            head.append(f"\nfault: {fault.message}", style="red")
     head.append(f"\nstate rate {rate:.1f} Hz")
     joints = Table(title="joints", expand=False)
     for col in ("joint", "position", "lower", "upper", "vmax"):

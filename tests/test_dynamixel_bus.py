@@ -175,3 +175,42 @@ def test_a_bad_backend_option_is_one_line(stack, chain, options, match):
     assert r.returncode == 1
     lines = (r.stdout + r.stderr).strip().splitlines()
     assert len(lines) == 1 and match in lines[0], lines
+
+
+@pytest.mark.timeout(120)
+def test_estop_on_the_skeleton_makes_it_compliant_until_a_mode_is_set(stack):
+    """The key is the node's, for every backend: the skeleton goes compliant (a
+    virtual hand then moves it, in hold mode), and `palro status` says ESTOP."""
+    stack.start("sim", "--backend", "skeleton")
+    head = MODEL.index("head_pan")
+    with bus.open_session(stack.bus_config()) as s, RobotClient(s, "r1") as robot:
+        wait_for(lambda: _answers(robot), 30, 0.2, "the skeleton")
+        guide = bus.publisher(s, RobotKeys("r1").teach_guide, robot_pb2.JointTarget, bus.CONTROL)
+        pose = list(robot.wait_state(5).position)
+        pose[head] = 0.8
+
+        def pull(seconds: float) -> float:
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < seconds:
+                guide.put(robot_pb2.JointTarget(position=pose, source="test"))
+                time.sleep(0.02)
+            return robot.wait_state(5).position[head]
+
+        assert abs(pull(0.5)) < 0.01  # stiff in hold: the hand cannot move it
+        r = stack.run("robot", "estop")
+        assert r.returncode == 0, r.stderr
+        assert abs(pull(1.5) - 0.8) < 0.05  # compliant: the hand moves it
+        r = stack.run("status", "--once")
+        assert "ESTOP" in r.stdout, r.stdout
+        assert stack.run("robot", "mode", "hold").returncode == 0
+        held = robot.wait_state(5).position[head]
+        pose[head] = -0.5
+        assert abs(pull(0.5) - held) < 0.01  # stiff again, where it was left
+        assert not status_of(s).estopped
+
+
+def _answers(robot) -> bool:
+    try:
+        return bool(robot.model(timeout=1.0))
+    except Exception:
+        return False
