@@ -214,3 +214,29 @@ def _answers(robot) -> bool:
         return bool(robot.model(timeout=1.0))
     except Exception:
         return False
+
+
+@pytest.mark.timeout(120)
+def test_hold_follow_and_the_watchdog_behave_as_on_the_emulator(stack, chain):
+    start_robot(stack, chain)
+    elbow = SHIPPED.by_id(6)  # l_elbow
+    with bus.open_session(stack.bus_config()) as s, RobotClient(s, "r1") as robot:
+        reached = robot.move_to({"l_elbow": 1.1}, timeout=15, then_hold=False)  # stays in follow
+        assert abs(reached[MODEL.index("l_elbow")] - 1.1) < 0.02
+        assert abs(chain.servo(6).present_ticks - elbow.to_ticks(1.1)) <= 3  # the servo is there, not a model of it
+        # Targets stop: the watchdog holds the pose.
+        wait_for(lambda: status_of(s).watchdog_holding, 5, 0.1, "the watchdog holding")
+        held = chain.servo(6).goal_ticks
+        time.sleep(0.5)
+        assert chain.servo(6).goal_ticks == held
+        # A target past the limit is clamped by the node, and no goal past it reaches the servo.
+        goal = list(robot.wait_state(5).position)
+        goal[MODEL.index("l_elbow")] = 9.0
+        for _ in range(100):
+            robot.send_target(goal)
+            time.sleep(0.01)
+        lo, hi = elbow.tick_limits
+        wait_for(lambda: chain.servo(6).goal_ticks == elbow.to_ticks(elbow.upper), 10, 0.05, "at the limit")
+        assert lo <= chain.servo(6).goal_ticks <= hi
+        assert status_of(s).targets_clamped > 0
+        assert robot.mode("hold") == "hold"
