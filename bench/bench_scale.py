@@ -118,11 +118,12 @@ def _recognition(tm, names, raw, mod=None, warp: float = 0.1):
             "cpu_ms_p95": 1e3 * float(np.percentile(cpu, 95))}
 
 
-def run_recognition(K: int, model: Path, baseline: bool = True) -> dict:
+def run_recognition(K: int, model: Path | None, baseline: bool = True) -> dict:
     """Recognition of a stored model of the first K TEST gestures (trained with the defaults, as
     `rnnpb K` trains them: `rnnpb K --save DIR` writes it), by today's recognizer and, side by side
     in this process on the same model and variants, by the baseline (BASELINE_RECOGNIZER); each
-    calibrates the model itself first (its thresholds are its own)."""
+    calibrates the model itself first (its thresholds are its own). model None: a network of the rule's
+    sizes for K that was never trained (latency only: what a window costs does not depend on the weights)."""
     import torch
 
     import motion_suite as ms
@@ -130,12 +131,22 @@ def run_recognition(K: int, model: Path, baseline: bool = True) -> dict:
     from palro_svc.rnnpb.store_format import TrainedRNNPB
 
     torch.set_num_threads(1)
-    tm = TrainedRNNPB.from_bytes(Path(model).read_bytes())
+    if model is None:
+        from palro_svc.rnnpb.config import config_from_preset
+        from palro_svc.rnnpb.data import JointScaling
+        from palro_svc.rnnpb.train import Trainer
+
+        ns = list(ms.generated("test", K))
+        tm = Trainer(config_from_preset("exp1", primitives=K), [ms.to_scaled(ms.at_steps(n)) for n in ns], ns).export(
+            scaling=JointScaling(ms.NAMES, ms.LOWER, ms.UPPER), calibrate=False)
+    else:
+        tm = TrainedRNNPB.from_bytes(Path(model).read_bytes())
     names = list(tm.names)
     if names != list(ms.generated("test", K)):
         raise SystemExit(f"{model} is not a model of the first {K} TEST gestures")
     raw = [ms.at_steps(n) for n in names]
-    out = {"K": K, "hidden": tm.cfg.gru_hidden, "n_pb": tm.cfg.n_pb, "iterations": len(tm.curve)}
+    out = {"K": K, "hidden": tm.cfg.gru_hidden, "n_pb": tm.cfg.n_pb, "iterations": len(tm.curve),
+           "latency_only": model is None}
     for label, mod in (("today", today), *((("baseline", _baseline_recognizer()),) if baseline else ())):
         load0, t0 = os.getloadavg()[0], time.perf_counter()
         tm.calibration = mod.calibrate(tm, [tm.scaling.to_net(x) for x in raw])
@@ -229,7 +240,7 @@ def run_rnnpb(ks: list[int], add_at: set[int], save: str = "") -> None:
 
 
 # ---------------------------------------------------------------- teach to play (issue 28)
-def run_teach(K: int = 8, base_iters: int = 0) -> dict:
+def run_teach(K: int = 8, base_model: Path | None = None) -> dict:
     """`palro teach record NEW --choreo FILE --learn` on a running stack whose latest model knows the
     first K TEST gestures: from the end of the take to the generator's first target of the new
     primitive, and where the time went; then every primitive of the new model judged at r = 0 and
@@ -237,7 +248,9 @@ def run_teach(K: int = 8, base_iters: int = 0) -> dict:
     side on the same stack and base model: the path of before, `palro train --from BASE NEW` with
     its length (0.3 of a full training) followed by `palro generate`, two commands timed from start
     to end. The new gesture is the next TEST gesture (K + 1-th), played by the emulated robot from
-    a keyframe choreography written from the motion suite."""
+    a keyframe choreography written from the motion suite. base_model: a stored model of the K
+    (`rnnpb K --save DIR`, the same recipe as the trainer's) put into the trainer's model store
+    before it starts, instead of training it on the stack (minutes of a shared machine)."""
     import tempfile
 
     import motion_suite as ms
@@ -254,6 +267,8 @@ def run_teach(K: int = 8, base_iters: int = 0) -> dict:
     tmp = Path(tempfile.mkdtemp(prefix="bench-scale-teach-"))
     (tmp / f"{new}.toml").write_text(ms.choreo_toml(new))
     res: dict = {"K": K, "names": names, "new": new, "when": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    if base_model is not None:
+        _import_model(Path(base_model), tmp / "data" / "models", names, K)
     with LocalStack(tmp / "logs") as stack:
         env = dict(stack.env, PALRO_DATA=str(tmp / "data"))
         for svc in ("sim", "recorder", "trainer", "generator"):
@@ -265,11 +280,17 @@ def run_teach(K: int = 8, base_iters: int = 0) -> dict:
                 t, x = ms.gesture(n)
                 takes.put_arrays(n, t, x, list(ms.NAMES), overwrite=True)
             t_base = time.monotonic()
-            job = start_training(s, trainer_pb2.TrainRequest(takes=names, robot="r1", preset="exp1", iterations=base_iters,
-                                                             name=f"base{K}"))
-            if job.state != "done":
-                raise SystemExit(f"training {job.job_id} {job.state}: {job.error}")
-            res["base"] = {"model": job.model_id, "iterations": job.iteration, "wall_s": time.monotonic() - t_base}
+            if base_model is None:
+                job = start_training(s, trainer_pb2.TrainRequest(takes=names, robot="r1", preset="exp1", name=f"base{K}"))
+                if job.state != "done":
+                    raise SystemExit(f"training {job.job_id} {job.state}: {job.error}")
+            else:
+                from palro_svc.trainer.models import model_info
+
+                info = model_info(s, "latest")
+                job = trainer_pb2.JobStatus(model_id=info.model_id, iteration=info.iterations)
+            res["base"] = {"model": job.model_id, "iterations": job.iteration, "wall_s": time.monotonic() - t_base,
+                           "imported": str(base_model) if base_model else ""}
             print(f"base {job.model_id}: {job.iteration} it, {res['base']['wall_s']:.0f} s", file=sys.stderr, flush=True)
 
         def timed(*args, timeout=900):
@@ -279,8 +300,15 @@ def run_teach(K: int = 8, base_iters: int = 0) -> dict:
                 raise SystemExit(f"palro {' '.join(args)} failed: {p.stdout}{p.stderr}")
             return p.stdout, time.monotonic() - t0, [load0[0], os.getloadavg()[0]]
 
+        def cpu_s(name):  # user + system CPU seconds of a service process so far (/proc, Linux)
+            pid = next(p.pid for n, p in stack.procs if n == name)
+            f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+            return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+
+        cpu0 = {n: cpu_s(n) for n in ("trainer", "generator")}
         out, wall, load = timed("teach", "record", new, "--choreo", str(tmp / f"{new}.toml"), "--learn", "--model",
                                 job.model_id)
+        cpu1 = {n: cpu_s(n) for n in ("trainer", "generator")}
         import re
 
         flat = " ".join(out.split())
@@ -294,7 +322,8 @@ def run_teach(K: int = 8, base_iters: int = 0) -> dict:
         res["teach"] = {"model": g[0], "iterations": int(g[1]), "model_s": float(g[2]), "first_target_s": float(g[3]),
                         "played_s": float(g[4]), "queued_started_s": float(g[5]), "iterations_s": float(g[6]),
                         "calibration_store_s": float(g[7]), "generator_s": float(g[8]), "transition_s": float(g[9]),
-                        "command_wall_s": wall, "load_avg": load, "output": out[-1500:]}
+                        "command_wall_s": wall, "load_avg": load, "output": out[-1500:],
+                        "cpu_s": {n: cpu1[n] - cpu0[n] for n in cpu0}}  # during the command: the take and the learning
         print(f"teach: first target {g[3]} s ({g[5]}/{g[6]}/{g[7]}/{g[8]}/{g[9]}), load {load}", file=sys.stderr, flush=True)
         # the path of before, side by side: two commands, the incremental length of before
         old_iters = round(0.3 * sized_for(K + 1)["max_iters"])
@@ -315,6 +344,31 @@ def run_teach(K: int = 8, base_iters: int = 0) -> dict:
         res[label]["new_on_target"] = sum(f.ok for f in rows if f.primitive in (new, f"{new}_before"))
         res[label]["old_on_target"] = sum(f.ok for f in rows if f.primitive in names)
     return res
+
+
+def _import_model(path: Path, root: Path, names: list[str], K: int) -> str:
+    """Put a stored TrainedRNNPB of the first K TEST gestures into a model store folder, as the
+    trainer stores its models (calibrated by today's recognizer, primitives named by their takes)."""
+    import dataclasses
+
+    from palro.v1 import trainer_pb2
+    from palro_svc.rnnpb.recognize import calibrate
+    from palro_svc.rnnpb.store_format import TrainedRNNPB
+    from palro_svc.trainer.model_store import ModelStore
+
+    tm = TrainedRNNPB.from_bytes(path.read_bytes())
+    if list(tm.names) != names:
+        raise SystemExit(f"{path} is not a model of the first {K} TEST gestures")
+    takes = [t.double().numpy() for t in tm.takes]
+    tm.calibration = calibrate(tm, takes)
+    store = ModelStore(root)
+    prims = [trainer_pb2.Primitive(name=n, pb=tm.pb[k].tolist(), take=n, steps=len(takes[k]),
+                                   start=[float(v) for v in tm.scaling.to_raw(takes[k][0])]) for k, n in enumerate(names)]
+    info = trainer_pb2.ModelInfo(model_id=store.next_id(f"base{K}"), name=f"base{K}", created_ns=time.time_ns(),
+                                 preset="exp1", optimizer="adam", joint_names=list(tm.scaling.names), primitives=prims,
+                                 iterations=len(tm.curve), take_fingerprint=f"imported {path.name}", takes=names,
+                                 robot="r1", step_s=0.1, config_json=json.dumps(dataclasses.asdict(tm.cfg), sort_keys=True))
+    return store.put(info, tm.to_bytes())
 
 
 def _fidelity_of(tm):
@@ -595,6 +649,58 @@ def _runs(o: dict | None) -> str:
     return f"{o['median']:g} ({o['min']}-{o['max']}; {o['solved']}/{o['runs']} runs)"
 
 
+def _render_issue28(data: dict) -> list[str]:
+    """The teach-to-play and recognition tables (issue 28)."""
+    L: list[str] = []
+    te = data.get("teach")
+    if te:
+        t, b = te["teach"], te["before"]
+        L += ["", f"## Teach to play: `palro teach record {te['new']} --choreo FILE --learn` with K = {te['K']} learned",
+              "", f"`bench_scale.py teach {te['K']}`: router, emulator, recorder, trainer and generator as processes on "
+              f"the bus; the latest model knows the first {te['K']} TEST gestures ({te['base']['iterations']} iterations"
+              f"{', trained by the same recipe in another process and put into the trainer store' if te['base'].get('imported') else ''}); "
+              f"the new gesture {te['new']} is played by the emulated robot from a keyframe choreography and recorded. "
+              "Times from the end of the take (the command's own clock; the first target is the generator's stamp of "
+              "the new primitive's first segment). Side by side on the same stack and base: the path of before, "
+              f"`palro train --from BASE {te['new']} --iterations {b['iterations']}` then `palro generate`, each "
+              f"command timed start to end. Run {te['when']}.", "",
+              "| path | iterations | end of take → model stored s | → first target s | job queued+started / iterations / "
+              "calibration+store / generator / transition s | trainer CPU s | load avg |", "|---|---|---|---|---|---|---|",
+              f"| `teach record --learn` | {t['iterations']} | {t['model_s']:.1f} | **{t['first_target_s']:.1f}** | "
+              f"{t['queued_started_s']:.1f} / {t['iterations_s']:.1f} / {t['calibration_store_s']:.1f} / "
+              f"{t['generator_s']:.1f} / {t['transition_s']:.1f} | {t.get('cpu_s', {}).get('trainer', float('nan')):.1f} | "
+              f"{t['load_avg'][0]:.1f}-{t['load_avg'][1]:.1f} |",
+              f"| before: `train --from` + `generate` | {b['iterations']} | {b['train_wall_s']:.1f} | "
+              f"{b['total_s']:.1f} (two commands) | — | — | {min(b['load_avg']):.1f}-{max(b['load_avg']):.1f} |", "",
+              "| model | primitive × r on target | old primitives | the new one | off target |", "|---|---|---|---|---|"]
+        for label in ("base", "teach", "before"):
+            r = te[label]
+            L.append(f"| {label} | {r['on_target']}/{r['rows']} | {r['old_on_target']}/{2 * te['K']} | "
+                     f"{r['new_on_target'] if label != 'base' else '—'}/2 | {'; '.join(r['misses']) or 'none'} |")
+    rc = data.get("recognition")
+    if rc:
+        L += ["", "## Recognition (issue 28): the learned PBs × 5 replay speeds, one float32 pass", "",
+              "`bench_scale.py recognition K --model FILE`: the TEST model of K (the rnnpb runs' recipe), each recognizer "
+              "calibrating it itself, then the variants of every take (noise, ±15 % time warp, ±10 % amplitude) and the "
+              "10 strangers; the baseline is recognize.py of before (`BASELINE_RECOGNIZER`), side by side in one process. "
+              "Latency: one window (the whole 5-7 s take) in, the answer out, 1 thread.", "",
+              "| K | H / P | recognizer | variants named | strangers refused | p50 / p95 ms wall | p95 ms CPU | "
+              "calibration s | load | misnamed |", "|---|---|---|---|---|---|---|---|---|---|"]
+        for k in sorted(rc, key=int):
+            r = rc[k]
+            for label in ("today", "baseline"):
+                if label not in r:
+                    continue
+                x = r[label]
+                named = "— (never trained: latency only)" if r.get("latency_only") else f"{x['accuracy']:.1%} of {x['variants']}"
+                refused = "—" if r.get("latency_only") else f"{x['strangers_refused']:.0%} (kept: {', '.join(x['not_refused']) or 'none'})"
+                L.append(f"| {k} | {r['hidden']} / {r['n_pb']} | {label} | {named} | {refused} | "
+                         f"{x['latency_ms_p50']:.0f} / **{x['latency_ms_p95']:.0f}** | {x['cpu_ms_p95']:.0f} | "
+                         f"{x['calibration_s']:.1f} | {x['load_avg'][0]:.0f}-{x['load_avg'][1]:.0f} | "
+                         f"{'—' if r.get('latency_only') else ('; '.join(x['wrong']) or 'none')} |")
+    return L
+
+
 def render(data: dict) -> str:
     L = ["# Scale bench (issue 19)", "",
          "Run: `nice -n 10 .venv/bin/python bench/bench_scale.py rnnpb 4 8 16 32` (one process per K), "
@@ -680,15 +786,18 @@ def render(data: dict) -> str:
                      f"{max(0.0, r['past_limit_rad']):.3f} rad | {r['load_avg']['mean_1min']:.1f} / "
                      f"{r['load_avg']['max_1min']:.1f} | {_runs(r.get('offline'))} | {'—' if off is None else f'{off:g}'} |")
         L += ["", "Learning curves: " + ", ".join(f"`{rb[d]['figure']}`" for d in rb) + "."]
+    L += _render_issue28(data)
     sp = data.get("speed")
     if sp:
+        load = sp["load_avg"] if isinstance(sp["load_avg"], list) else [sp["load_avg"]]
         L += ["", "## Training speed: hand-written BPTT against the batched autograd loop of the same GRU-PB", "",
               f"Same data, weights and noise, closed loop (r = 0), interleaved rounds in one process, median round, "
-              f"CPU time (load average {sp['load_avg']:.1f}).", "",
-              "| set | K | steps | autograd ms/it | hand ms/it | speed-up |", "|---|---|---|---|---|---|"]
+              f"CPU time (load average {'-'.join(f'{v:.1f}' for v in load)} on the 2 shared cores); each dtype is "
+              "both implementations in that dtype.", "",
+              "| set | K | steps | dtype | autograd ms/it | hand ms/it | speed-up |", "|---|---|---|---|---|---|---|"]
         for k, v in sp["results"].items():
-            L.append(f"| {k} | {v['K']} | {v['steps']} | {v['autograd_ms_per_iter']:.1f} | {v['hand_ms_per_iter']:.1f} | "
-                     f"**{v['speedup']:.1f}×** |")
+            L.append(f"| {k} | {v['K']} | {v['steps']} | {v.get('dtype', 'float64')} | {v['autograd_ms_per_iter']:.1f} | "
+                     f"{v['hand_ms_per_iter']:.1f} | **{v['speedup']:.1f}×** |")
     for png in plots(data):
         L += ["", f"![{png}]({png})"]
     L += ["", GAPS]
@@ -770,15 +879,17 @@ def main(argv: list[str]) -> None:
     if what == "rnnpb":
         ks = [int(a) for a in argv[1:] if a.isdigit()] or [4, 8, 16]
         run_rnnpb(ks, add_at={8}, save=argv[argv.index("--save") + 1] if "--save" in argv else "")
-    elif what == "recognition":  # recognition K --model FILE [--no-baseline]
+    elif what == "recognition":  # recognition K [--model FILE] [--no-baseline]
         K = int(argv[1])
-        res = run_recognition(K, Path(argv[argv.index("--model") + 1]), baseline="--no-baseline" not in argv)
+        res = run_recognition(K, Path(argv[argv.index("--model") + 1]) if "--model" in argv else None,
+                              baseline="--no-baseline" not in argv)
         _merge("recognition", {**json.loads(OUT.read_text()).get("recognition", {}), str(K): res} if OUT.exists()
                else {str(K): res})
     elif what == "speed":  # speed [K ...]
         run_speed(tuple(int(a) for a in argv[1:]) or (8, 16, 32))
     elif what == "teach":  # teach [K]: palro teach record NEW --learn on a stack that knows K TEST gestures
-        _merge("teach", run_teach(int(argv[1]) if len(argv) > 1 else 8))
+        _merge("teach", run_teach(int(argv[1]) if len(argv) > 1 and argv[1].isdigit() else 8,
+                                  Path(argv[argv.index("--base-model") + 1]) if "--base-model" in argv else None))
     elif what == "robot":  # robot [--design step|position] [--seconds S]: on the emulated robot, 8 x 10
         design = argv[argv.index("--design") + 1] if "--design" in argv else "step"
         seconds = float(argv[argv.index("--seconds") + 1]) if "--seconds" in argv else 1.5

@@ -474,6 +474,8 @@ class TrainerService:
                 st.iteration = it
                 self._set(st)
                 last_ckpt = now
+        st.iteration, st.rmse, st.elapsed_s = trainer.iteration, rmse, time.monotonic() - t0
+        self._set(st, persist=False)  # the iterations are done: a waiting person sees the export start
         scaling = JointScaling.from_dict(data["scaling"])
         model_id = self._store_model(req, data, trainer, scaling, rmse)
         st.iteration, st.rmse, st.eta_s = trainer.iteration, rmse, 0.0
@@ -547,8 +549,20 @@ def _export_estimate(trainer) -> float:
     return 3 * 6 * K * (time.perf_counter() - t0)
 
 
+def _warm_up() -> None:
+    """What the first job would otherwise wait for: torch.optim.Adam imports torch._dynamo on its first
+    construction in a process (measured: 2.3 s of CPU, 40 s wall at load 40 on the 2 cores; issue 28's
+    teach-to-play wait). Done on a thread of its own when the trainer starts; a job that comes first
+    just imports it itself."""
+    try:
+        torch.optim.Adam([torch.zeros(1, requires_grad=True)], foreach=True)
+    except Exception:  # a warm-up only: the job reports any real problem
+        log.debug("warm-up failed", exc_info=True)
+
+
 def setup(ctx: bus.ServiceContext, config: TrainerConfig):
     """Serve jobs and models; the body runs the jobs one at a time."""
+    threading.Thread(target=_warm_up, name="trainer-warm-up", daemon=True).start()
     svc = TrainerService(ctx, config)
     ctx.serve(TRAINER_TRAIN, trainer_pb2.TrainRequest, svc.handle_train, worker=True)
     ctx.serve(TRAINER_CANCEL, trainer_pb2.JobRef, svc.handle_cancel)
