@@ -240,3 +240,33 @@ def test_hold_follow_and_the_watchdog_behave_as_on_the_emulator(stack, chain):
         assert lo <= chain.servo(6).goal_ticks <= hi
         assert status_of(s).targets_clamped > 0
         assert robot.mode("hold") == "hold"
+
+
+@pytest.mark.timeout(120)
+def test_palro_teach_record_by_hand_on_the_servos(stack, chain):
+    """The person's way: `palro teach record NAME`, keys from a plain pipe (r starts, s saves)."""
+    start_robot(stack, chain)
+    stack.start("recorder")
+    with bus.open_session(stack.bus_config()) as s:
+        wait_for(lambda: any(k.endswith("/alive/recorder") for k in bus.alive_keys(s)), 30, 0.2, "the recorder")
+    proc = subprocess.Popen(PALRO + ["teach", "record", "cli_by_hand"], env=stack.env, cwd=ROOT, stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    head = SHIPPED.by_id(19)  # head_pan, a teach joint
+    wait_for(lambda: not chain.servo(19).torque_enabled, 30, 0.05, "teach mode on the head")
+    proc.stdin.write("r")
+    proc.stdin.flush()
+    time.sleep(0.5)
+    for q in np.linspace(0.0, -1.0, 20):
+        chain.move_by_hand(19, head.to_ticks(q))
+        time.sleep(0.05)
+    time.sleep(0.3)
+    proc.stdin.write("s")
+    proc.stdin.flush()
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 0, out
+    from palro_svc.recorder.client import TakesClient
+
+    with bus.open_session(stack.bus_config()) as s:
+        take = TakesClient(s, "r1").get("cli_by_hand")
+    column = take.joints(["head_pan"])[:, 0]
+    assert abs(column[0]) < 0.05 and abs(column.min() + 1.0) < 0.01, (column[0], column.min())
