@@ -129,7 +129,8 @@ def test_estop_from_any_terminal_turns_every_torque_off_until_a_mode_is_set(stac
         r = stack.run("robot", "estop")
         assert r.returncode == 0, r.stderr
         assert "estop, every servo's torque off (estopped)" in r.stdout
-        assert not any(chain.servo(i).torque_enabled for i in range(1, 21))
+        # A write gets no answer: the chain serves it a moment after the node's reply at most.
+        wait_for(lambda: not any(chain.servo(i).torque_enabled for i in range(1, 21)), 1, 0.01, "every torque off")
         assert status_of(s).estopped
         time.sleep(0.5)  # latched: nothing turns it back on by itself
         assert not any(chain.servo(i).torque_enabled for i in range(1, 21))
