@@ -212,6 +212,15 @@ def _probe_stats(states, statuses, first, send_late) -> dict:
 
 # -- the loads ----------------------------------------------------------------------------
 
+def cpu_seconds(pid: int) -> float:
+    """utime + stime of one process, from /proc."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError):
+        return float("nan")
+
+
 def machine_cpu() -> tuple[int, int]:
     v = [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
     return sum(v) - v[3] - v[4], sum(v)
@@ -382,10 +391,10 @@ def run(a) -> dict:
     bindings = bindings_dir(tmp)
     rounds: list[dict] = []
     alone: list[float] = []
-    order = [list(CASES[i:] + CASES[:i]) for i in range(a.passes)]
+    cases = tuple(c for c in CASES if c in a.cases.split(",")) if a.cases else CASES
+    order = [list(cases[i:] + cases[:i]) for i in range(a.passes)]
     with LocalStack(tmp / "logs") as stack:
-        for svc in ("recorder", "trainer", "coordinator"):
-            stack.start(svc, "--robot", ROBOT)
+        pids = {svc: stack.start(svc, "--robot", ROBOT).pid for svc in ("recorder", "trainer", "coordinator")}
         sim = stack.start(*sim_args, name="sim")
         with bus.open_session(stack.bus_config) as s:
             stack.wait_alive(s, ["sim", "recorder", "trainer", "coordinator"])
@@ -419,13 +428,13 @@ def run(a) -> dict:
                         if "training" in loads:
                             training.start()  # it needs the robot (its limits) to start
                         if "no robot" in loads:
-                            m0 = machine_cpu()
                             stop_robot()
                             time.sleep(a.settle)
                             training.mark()
+                            m0, c0, w0 = machine_cpu(), cpu_seconds(pids["trainer"]), time.monotonic()
                             time.sleep(a.seconds)
                             pace = training.pace()
-                            m1 = machine_cpu()
+                            m1, c1, w1 = machine_cpu(), cpu_seconds(pids["trainer"]), time.monotonic()
                             training.stop()
                             sim = start_robot()
                             probe.stdin.write("follow\n")
@@ -434,6 +443,7 @@ def run(a) -> dict:
                                 raise RuntimeError("the restarted robot refused follow")
                             alone.append(pace)
                             rounds.append({"round": k + 1, "case": case, "training_it_s": pace,
+                                           "trainer_cpu_cores": (c1 - c0) / (w1 - w0),
                                            "loadavg_1min": os.getloadavg()[0],
                                            "machine_cpu": (m1[0] - m0[0]) / max(1, m1[1] - m0[1])})
                             print(f"round {k + 1:2d} {case}: train {pace:.1f} it/s  load "
@@ -445,15 +455,16 @@ def run(a) -> dict:
                         time.sleep(a.settle)
                         renders0 = dict(viewer.renders)
                         training.mark()
-                        m0 = machine_cpu()
+                        m0, c0, w0 = machine_cpu(), cpu_seconds(pids["trainer"]), time.monotonic()
                         probe.stdin.write("mark\n")
                         probe.stdin.flush()
                         time.sleep(a.seconds)
                         probe.stdin.write("end\n")
                         probe.stdin.flush()
                         row = {"round": k + 1, "case": case, **json.loads(probe.stdout.readline())}
-                        m1 = machine_cpu()
+                        m1, c1, w1 = machine_cpu(), cpu_seconds(pids["trainer"]), time.monotonic()
                         row["training_it_s"] = training.pace() if "training" in loads else None
+                        row["trainer_cpu_cores"] = (c1 - c0) / (w1 - w0) if "training" in loads else None
                         row["loadavg_1min"] = os.getloadavg()[0]
                         row["machine_cpu"] = (m1[0] - m0[0]) / max(1, m1[1] - m0[1])
                         row["queries"] = clients.stop(active) if active else None
@@ -480,7 +491,7 @@ def run(a) -> dict:
                     probe.kill()
                 viewer.stop()
             training.close()
-    return {"priorities": not a.no_priorities, "settle_s": a.settle, "seconds": a.seconds, "order": order,
+    return {"priorities": not a.no_priorities, "cases_arg": a.cases, "settle_s": a.settle, "seconds": a.seconds, "order": order,
             "rounds": rounds, "training_alone_it_s": alone, "cpus": os.cpu_count(),
             "when": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
 
@@ -531,10 +542,9 @@ def soak(minutes: float, out: Path) -> int:
     lines = ["", "## The robot's timing over the soak (bench/bench_realtime.py --soak)", "",
              f"Watchdog holds (RobotStatus.watchdog_holds, each interval after the first): **{holds}**; control "
              f"loop overruns: {sum(x['loop_overruns'] for x in samples)}; the robot's scheduling: "
-             f"`{samples[-1]['scheduling'] if samples else '?'}`. A hold here is the coordinator's trials ending "
-             "as well as targets lost to load: the generator stops streaming between two primitives for longer "
-             "than the watchdog time whenever a trial waits for its reward, so holds are reported with the "
-             "intervals in which they fell.", "",
+             f"`{samples[-1]['scheduling'] if samples else '?'}`. The generator puts the robot in hold itself "
+             "when a play ends, and entering follow is not counted, so a hold counted here is targets that "
+             "stopped mid-play for the watchdog time (0.25 s): the generator or the bus stalled.", "",
              "| t s | holds | overruns | loop late max µs | latency p99 µs | state Hz | lost | load |",
              "|---|---|---|---|---|---|---|---|"]
     for x in r["samples"]:
@@ -597,8 +607,17 @@ def verdict(r: dict) -> tuple[list[dict], list[tuple[str, bool, str]]]:
     return cases, checks
 
 
+def _pace(x: dict) -> str:
+    """Iterations/s, and the trainer's CPU (cores) where measured."""
+    if not x.get("training_it_s"):
+        return "—"
+    cpu = x.get("trainer_cpu_cores")
+    return f"{x['training_it_s']:.1f}" + (f" ({cpu:.2f} cores)" if cpu is not None else "")
+
+
 def markdown(r: dict, cases: list[dict], checks: list) -> str:
-    flag = " --no-priorities" if not r["priorities"] else ""
+    flag = (" --no-priorities" if not r["priorities"] else "") + (f" --cases '{r['cases_arg']}'"
+                                                                   if r.get("cases_arg") else "")
     pri = ("the priorities `palro up` sets (the robot SCHED_FIFO 20, its loop 21; the router and the probe, "
            "which plays the generator, SCHED_FIFO 10; the trainer, the viewer and the render worker nice 10; "
            "torch 1 intra-op + 1 inter-op thread)" if r["priorities"] else
@@ -640,19 +659,19 @@ def markdown(r: dict, cases: list[dict], checks: list) -> str:
             f"{c['loadavg'][0]:.1f}–{c['loadavg'][1]:.1f} | {c['machine_cpu']:.0%} |")
     lines += ["", "Per round, in the order run:", "",
               "| round | case | state Hz | jitter p50 µs | jitter p99 µs | gap ms | lost | latency p50 µs | "
-              "latency p99 µs | overruns | holds | loop late p99 µs | probe send late p99 µs | training it/s | "
+              "latency p99 µs | overruns | holds | loop late p99 µs | probe send late p99 µs | training it/s (trainer CPU) | "
               "load | machine CPU |",
               "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for x in r["rounds"]:
         if x["case"] == "training alone":
             lines.append(f"| {x['round']} | {x['case']} | — | — | — | — | — | — | — | — | — | — | — | "
-                         f"{x['training_it_s']:.1f} | {x['loadavg_1min']:.1f} | {x['machine_cpu']:.0%} |")
+                         f"{_pace(x)} | {x['loadavg_1min']:.1f} | {x['machine_cpu']:.0%} |")
             continue
         lines.append(
             f"| {x['round']} | {x['case']} | {x['state_rate_hz']:.2f} | {x['jitter_p50_us']:.0f} | "
             f"{x['jitter_p99_us']:.0f} | {x['worst_gap_ms']:.1f} | {x['states_lost']} | {x['latency_p50_us']:.0f} | "
             f"{x['latency_p99_us']:.0f} | {x['overruns']} | {x['watchdog_holds']} | {x['loop_late_p99_us']:.0f} | "
-            f"{x['send_late_p99_us']:.0f} | " + (f"{x['training_it_s']:.1f}" if x["training_it_s"] else "—")
+            f"{x['send_late_p99_us']:.0f} | " + _pace(x)
             + f" | {x['loadavg_1min']:.1f} | {x['machine_cpu']:.0%} |")
     sched = sorted({x["scheduling"] for x in r["rounds"] if "scheduling" in x})
     lines += ["", "The robot's control loop reported its scheduling as: " + "; ".join(f"`{s}`" for s in sched) + "."]
@@ -665,6 +684,7 @@ def main() -> int:
     ap.add_argument("--settle", type=float, default=5.0, help="s after a case's loads start before measuring")
     ap.add_argument("--seconds", type=float, default=25.0, help="s measured per round (≥ 20: the status' window)")
     ap.add_argument("--no-priorities", action="store_true", help="every process at the default priority")
+    ap.add_argument("--cases", default="", help="comma separated, of: " + ", ".join(CASES) + " (default: all)")
     ap.add_argument("--out", type=Path, default=RESULTS / "realtime.md")
     ap.add_argument("--render", type=Path, metavar="JSON", help="write the .md again from a run's .json")
     ap.add_argument("--soak", type=float, metavar="MINUTES", help="instead: bench/soak.py's whole stack for MINUTES, "
