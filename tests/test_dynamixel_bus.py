@@ -224,7 +224,8 @@ def test_hold_follow_and_the_watchdog_behave_as_on_the_emulator(stack, chain):
     with bus.open_session(stack.bus_config()) as s, RobotClient(s, "r1") as robot:
         reached = robot.move_to({"l_elbow": 1.1}, timeout=15, then_hold=False)  # stays in follow
         assert abs(reached[MODEL.index("l_elbow")] - 1.1) < 0.02
-        assert abs(chain.servo(6).present_ticks - elbow.to_ticks(1.1)) <= 3  # the servo is there, not a model of it
+        # The servo itself gets there (not a model of it): within 3 ticks once its lag has settled.
+        wait_for(lambda: abs(chain.servo(6).present_ticks - elbow.to_ticks(1.1)) <= 3, 5, 0.05, "the servo there")
         # Targets stop: the watchdog holds the pose.
         wait_for(lambda: status_of(s).watchdog_holding, 5, 0.1, "the watchdog holding")
         held = chain.servo(6).goal_ticks
