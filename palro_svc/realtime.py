@@ -176,7 +176,13 @@ def lower_priority(nice: int) -> int:
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     now = _current_nice()
     if nice > now:
-        os.setpriority(os.PRIO_PROCESS, 0, min(nice, 19))
+        # Every thread the process has already (Python's parent watch): Linux
+        # keeps the nice value per thread.
+        for tid in _threads() or [0]:
+            try:
+                os.setpriority(os.PRIO_PROCESS, tid, min(nice, 19))
+            except OSError:  # gone meanwhile
+                pass
     return _current_nice()
 
 
