@@ -69,8 +69,9 @@ def test_the_cli_reference_has_every_command_and_its_options(site):
 
 
 def test_a_broken_link_or_a_missing_page_fails_the_build(tmp_path):
-    """The same site with one broken link, then with one page missing from
-    docs/: both builds fail and name what is wrong."""
+    """The same site with one broken link and one page missing from docs/:
+    the build fails and names both (strict mode reports every warning
+    before it aborts, so one build shows each)."""
     config = yaml.safe_load((ROOT / "mkdocs.yml").read_text())
     docs = tmp_path / "docs"
     shutil.copytree(ROOT / "docs", docs, ignore=shutil.ignore_patterns("hooks"))
@@ -79,12 +80,10 @@ def test_a_broken_link_or_a_missing_page_fails_the_build(tmp_path):
     cfg.write_text(yaml.safe_dump(config))
     with (docs / "tutorial.md").open("a") as f:
         f.write("\nSee [the missing page](no-such-page.md).\n")
-    r = build(cfg, tmp_path / "site")
-    assert r.returncode != 0 and "no-such-page.md" in r.stderr, r.stderr
-    (docs / "tutorial.md").write_text((ROOT / "docs" / "tutorial.md").read_text())
     (docs / "choreo.md").unlink()
     r = build(cfg, tmp_path / "site")
-    assert r.returncode != 0 and "choreo.md" in r.stderr, r.stderr
+    assert r.returncode != 0, r.stderr
+    assert "no-such-page.md" in r.stderr and "choreo.md" in r.stderr, r.stderr
 
 
 def test_the_readme_is_a_front_door():
