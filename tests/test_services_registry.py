@@ -46,9 +46,15 @@ def test_each_service_has_a_role_that_lets_it_say_it_is_alive():
 
 @pytest.mark.timeout(240)
 def test_each_service_command_exists():
+    # In this process: a fresh `palro` per service cost a Python start each;
+    # the stack services run as real processes in the tests below.
+    from typer.testing import CliRunner
+
+    from palro_cli.main import app
+
     for spec in bus.SERVICES.values():
-        r = subprocess.run(PALRO + [spec.cli, "--help"], capture_output=True, text=True, timeout=60, cwd=ROOT)
-        assert r.returncode == 0, (spec.cli, r.stdout + r.stderr)
+        r = CliRunner().invoke(app, [spec.cli, "--help"])
+        assert r.exit_code == 0, (spec.cli, r.output)
 
 
 @pytest.mark.timeout(30)
