@@ -118,14 +118,14 @@ def _on_target(tm, names):
 @pytest.mark.timeout(400)
 def test_a_model_taught_one_more_primitive_keeps_the_old_on_target_and_learns_the_new():
     """The sweep and the shrug (800 iterations, on target) taught a bow with the default incremental
-    length (INCREMENTAL_ITERS of the three from a free PB start, ~3 s of one core): 6/6 on target."""
+    length (INCREMENTAL_ITERS of the three from a free PB start, ~4 s of one core): 6/6 on target."""
     names = ["shrug", "head_sweep"]
     tr = Trainer(config_from_preset("exp1", max_iters=800), scaled(*names), names)
     tr.run()
     tm = tr.export(scaling=SC, calibrate=False)
     assert all(f.ok for f in _on_target(tm, names).values())
     te = extend(tm, scaled("bow"), ["bow"])
-    assert te.cfg.max_iters == 400
+    assert te.cfg.max_iters == 600  # 400 left the bow at 0.73 of its variance (docs/rnnpb.md)
     te.run()
     after = _on_target(te.export(scaling=SC, calibrate=False), names + ["bow"])
     assert all(f.ok for f in after.values()), [f.line() for f in after.values() if not f.ok]

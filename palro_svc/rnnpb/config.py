@@ -152,9 +152,10 @@ SIZE_BASE = dict(gru_hidden=64, n_pb=GRU_N_PB, max_iters=4000)
 ITERS_PER_EXTRA_PRIMITIVE = 200
 # Adding primitives to a trained model (train.extend): INCREMENTAL_ITERS iterations per new take, all the
 # old takes rehearsed in every one, from the model's weights and a free PB start (issue 28, docs/rnnpb.md
-# "Teach to play"; DEV K = 8 + 1: 400 put 18/18 primitive × r on target). Before: 0.3 of a full training
-# (INCREMENTAL_FRACTION; 1380 iterations at K = 9), the bench's side-by-side baseline.
-INCREMENTAL_ITERS = 400
+# "Adding primitives": DEV K = 8 + 1 on target from 250 on; a bow taught to a sweep and a shrug 5/6 at
+# 400, 6/6 at 600 and 800). Before: 0.3 of a full training (INCREMENTAL_FRACTION; 1380 iterations at
+# K = 9), the bench's side-by-side baseline.
+INCREMENTAL_ITERS = 600
 INCREMENTAL_FRACTION = 0.3
 
 
