@@ -538,6 +538,10 @@ def render(res: dict) -> str:
     ex = res.get("exp2")
     if ex:
         lines += ["## Experiment II by voice", "", ex.get("summary", ""), ""]
+    # The verifier's tables (issue 30) are made by bench/voice_verify.py; this page carries them too.
+    verify = RESULTS / "voice_verify.md"
+    if verify.exists():
+        lines += ["", "#" + verify.read_text().split("\n", 1)[0], verify.read_text().split("\n", 1)[1].replace("\n## ", "\n### ")]
     return "\n".join(lines)
 
 

@@ -50,13 +50,15 @@ MARGINS = (-4.0, -3.0, -2.0, -1.0, -0.5, 0.0, 0.5, 1.0, 2.0)
 def engines(quick: bool) -> dict:
     from palro_svc.voice.kws import FESTIVAL_VOICES, FLITE_VOICES, voices
 
-    tune = voices(["espeak-ng"], 3 if quick else 6, seed=4242) + [
+    tune = voices(["espeak-ng"], 2 if quick else 6, seed=4242) + [
         Voice(v, s, engine="festival") for v in FESTIVAL_VOICES for s in ((150,) if quick else (120, 180))]
-    out = {"tune": (tune, 11)}
+    # The held-out engines first: on a shared machine a run may be stopped before the end.
+    out = {}
     if engine_available("flite"):
         out["flite"] = ([Voice(v, s, engine="flite") for v in FLITE_VOICES for s in ((150,) if quick else SPEEDS)], 7)
     if engine_available("piper"):
         out["piper"] = (PIPER[::2] if quick else PIPER, 8)
+    out["tune"] = (tune, 11)
     return out
 
 
@@ -127,8 +129,56 @@ def summarise(rows: list[dict], rule: str, m: float) -> dict:
     out["near_by_condition"] = {c: [sum(bool(decide(r, rule, m)) for r in near if r["condition"] == c),
                                     sum(r["condition"] == c for r in near)] for c in OTHER_CONDITIONS}
     out["near"] = [sum(bool(decide(r, rule, m)) for r in near), len(near)]
+    # The harm of issue 30: a near word that becomes a reward (an instruction is never verified).
+    out["near_reward"] = [sum(any(t in flip for t in decide(r, rule, m)) for r in near), len(near)]
     out["examples"] = sorted({f"{r['text']} ({r['condition']})" for r in near if decide(r, rule, m)})[:12]
     return out
+
+
+LABEL = {"none": "default (grammar + reward check), no verifier"}
+
+
+def label(k: str) -> str:
+    if k in LABEL:
+        return LABEL[k]
+    rule, m = ("words", k[5:]) if k.startswith("words") else ("score", k[5:])
+    what = "phrase vs near words" if rule == "words" else "phrase vs near words and silence"
+    return f"+ Whisper, {what}, margin {m}" + (" (shipped rule)" if rule == "words" and float(m) == 0 else "")
+
+
+def pc(a: list[int]) -> str:
+    return f"{a[0]}/{a[1]} ({100 * a[0] / max(1, a[1]):.1f} %)"
+
+
+def render(res: dict) -> str:
+    lines = ["# The verifier: Whisper's second opinion on each reward (issue 30)", "",
+             "Made by `python bench/voice_verify.py" + (" --quick" if res.get("quick") else "") + "`. "
+             "The machine was shared with five other engineers' tests and benches (load averages below); "
+             "times are from that machine, not a quiet one.", "",
+             "Near words: the engine's near words of \"good\" and \"bad\" (trained confusables said by "
+             "this engine, and CONFUSABLE_HELD's, never seen by any part of palro) and other speech, each clean, "
+             "at 10 dB SNR, reverberant and far-field. Rewards: \"good\" and \"bad\" in the five conditions. "
+             "The margin was not tuned on flite or Piper.", ""]
+    for name, t in res["table"].items():
+        e = res["engines"][name]
+        ms = e.get("verifier_ms", {})
+        lines += [f"## {name} ({', '.join(e['voices'])}; {e['items']} clips; load {', '.join(f'{x:.0f}' for x in e['load'])})",
+                  "", "| rule | rewards right | wrong sign | near words accepted | as a reward | clean | 10 dB | reverb | far |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        for k, v in t.items():
+            c = v["near_by_condition"]
+            lines.append(f"| {label(k)} | {pc(v['rewards'])} | {v['wrong_sign']} | {pc(v['near'])} | "
+                         f"{pc(v['near_reward'])} | "
+                         + " | ".join(pc(c[x]) for x in OTHER_CONDITIONS) + " |")
+        if ms.get("n"):
+            lines += ["", "Verifier time per reward (the encoder on at least 3 s, every candidate text and a "
+                          f"free transcription, one thread, on the loaded machine): p50 {ms['p50']:.0f} ms, "
+                          f"p95 {ms['p95']:.0f} ms over {ms['n']} rewards."]
+        ex = t.get("words+0", {}).get("examples")
+        if ex:
+            lines += ["", "Near words still accepted by the shipped rule: " + ", ".join(ex) + "."]
+        lines.append("")
+    return "\n".join(lines) + "\n"
 
 
 def main() -> None:
@@ -150,6 +200,7 @@ def measure(args) -> dict:
     rec = make_recognizer(vocab, RecognizerConfig(verify="whisper", verify_model=args.model, verify_margin=-1e9))
     # The empty text is scored too, so that the rule with it ("score") and without it ("words") are compared.
     rec.verifier.others.append("(nothing)")
+    rec.verifier.transcribe = True   # the free-transcription rules
     res: dict = {"load_before": os.getloadavg(), "describe": rec.describe, "quick": args.quick, "engines": {}}
     for name, (vs, seed) in engines(args.quick).items():
         t0 = time.time()
@@ -178,14 +229,14 @@ def measure(args) -> dict:
 def tables(res: dict, out: Path) -> None:
     table = {}
     for name, e in res["engines"].items():
-        table[name] = {"none": summarise(e["rows"], "none", 0.0), "free": summarise(e["rows"], "free", 0.0)}
+        table[name] = {"none": summarise(e["rows"], "none", 0.0)}
         for m in MARGINS:
-            table[name][f"score{m:+g}"] = summarise(e["rows"], "score", m)
-            table[name][f"score+free{m:+g}"] = summarise(e["rows"], "score+free", m)
             table[name][f"words{m:+g}"] = summarise(e["rows"], "words", m)
+            table[name][f"score{m:+g}"] = summarise(e["rows"], "score", m)
     res["table"] = table
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(res))
+    out.with_suffix(".md").write_text(render(res))
     for name, t in table.items():
         print(name)
         for k, v in t.items():

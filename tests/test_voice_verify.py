@@ -110,7 +110,7 @@ def test_explain_shows_each_recogniser_and_why(tmp_path):
 # Clips the grammar (with the reward check) takes for rewards although they are near words,
 # measured with bench/voice_verify.py's probe; and true rewards of two engines.
 NEAR = [("bed", Voice("slt", 150, engine="flite"))]
-TRUE = [("good", Voice("en-us", 150)), ("bad", Voice("kal", 150, engine="flite"))]
+TRUE = [("good", Voice("awb", 150, engine="flite")), ("bad", Voice("kal", 150, engine="flite"))]
 
 
 @pytest.mark.slow
@@ -135,19 +135,22 @@ def test_a_near_word_is_refused_through_the_bus_and_a_true_reward_goes_through(s
         got.clear()
         r = stack.run("listen", *map(str, files), "--json", *extra, timeout=200)
         assert r.returncode == 0, r.stderr[-1500:]
-        wait_for(lambda: len(got) >= len(TRUE), 10, 0.05, "the true rewards")
+        lines = [json.loads(x) for x in r.stdout.splitlines() if x.startswith("{")]
+        n = sum(bool(d["published"]) for d in lines)
+        wait_for(lambda: len(got) >= n, 10, 0.05, f"the {n} rewards the listener says it published")
         time.sleep(0.5)   # anything else would have arrived by now
         with lock:
-            return list(got), [json.loads(x) for x in r.stdout.splitlines() if x.startswith("{")]
+            return list(got), lines
 
     with bus.open_session(stack.bus_config()) as s:
         bus.subscribe(s, RobotKeys("r1").reward, coordinator_pb2.Reward,
                       lambda m: (lock.acquire(), got.append((round(m.value, 3), m.utterance)), lock.release()))
-        unverified, _ = rewards()
+        unverified, plain = rewards()
         verified, lines = rewards("--verify", "whisper", "--verify-model", MODEL)
     true = sorted((0.1 if t == "good" else -0.1, t) for t, _ in TRUE)
-    assert sorted(unverified) == sorted(true + [(-0.1, "bad")]), "without the verifier the near word is a reward"
-    assert sorted(verified) == true
+    assert sorted(unverified) == sorted(true + [(-0.1, "bad")]), ("without the verifier the near word is a reward",
+                                                                   plain)
+    assert sorted(verified) == true, lines
     near_line = [d for d in lines if d["file"].endswith("0_bed.wav")]
     assert [d["reason"] for d in near_line] == ["not verified"], near_line
     assert near_line[0]["verifier"]["competitor"] != "good"

@@ -85,6 +85,8 @@ def explain(path: Path, vocab: Vocabulary, cfg: RecognizerConfig) -> list[dict]:
 
     vocab = vocab.normalised()
     tee = _Tee(make_recognizer(vocab, cfg))
+    if hasattr(tee.rec, "verifier"):
+        tee.rec.verifier.transcribe = True   # what Whisper itself writes, for the person reading
     seg = Segmenter(tee)
     results: list[Result] = []
     for b in blocks_of(level(read_wav(path))):

@@ -102,6 +102,9 @@ class Verifier:
 
         self.vocab = vocab.normalised()
         self.margin = margin
+        # Whisper's own transcription costs a greedy decode (up to 16 steps); the
+        # decision does not use it, --explain and the bench show it.
+        self.transcribe = False
         self.scorer = scorer if scorer is not None else WhisperScorer(model, threads=threads)
         v = self.vocab
         syn = v.synonyms
@@ -125,7 +128,7 @@ class Verifier:
     def check(self, kind: str, x: np.ndarray) -> Verdict:
         targets, competitors = self.candidates(kind)
         names = targets + competitors
-        s = self.scorer.score(x, [self._text[n] for n in names])
+        s = self.scorer.score(x, [self._text[n] for n in names], free=self.transcribe)
         lp = dict(zip(names, (float(v) for v in s.logp)))
         bt = max(targets, key=lp.__getitem__)
         bc = max(competitors, key=lp.__getitem__)
