@@ -15,6 +15,8 @@ Two things differ from the SDK's own helpers, each for a fault a real bus has:
 
 from __future__ import annotations
 
+import select
+
 from dataclasses import dataclass
 
 from palro_svc.errors import Busy, PalroError
@@ -86,6 +88,18 @@ def _port_class():
                 # The SDK's rule (wire time + 2 latency timers + 2 ms) with our latency.
                 self.packet_start_time = self.getCurrentTime()
                 self.packet_timeout = self.tx_time_per_byte * packet_length + self.latency_ms * 2.0 + 2.0
+
+            def readPort(self, length):  # noqa: N802
+                # The SDK polls this non-blocking port in a loop until its packet
+                # timeout. The robot node runs at a real-time priority, where
+                # that loop would own a core for every bus exchange (measured:
+                # ~90 % of a core at 100 Hz under load). So when nothing has
+                # arrived yet, sleep in select until a byte comes or the
+                # packet's time is up; the SDK's loop then sees one or the other.
+                remaining_ms = self.packet_timeout - self.getTimeSinceStart() if self.packet_timeout else 0.0
+                if remaining_ms > 0 and not self.ser.in_waiting:
+                    select.select([self.ser.fileno()], [], [], min(remaining_ms, 100.0) / 1000.0)
+                return self.ser.read(length)
 
         _PORT_CLASS = ExclusivePort
     return _PORT_CLASS
