@@ -4,6 +4,9 @@
     python bench/bench_scale.py compose             # Q-learning trials for longer behaviours
     python bench/bench_scale.py robot [--design step|position] [--seconds 1.5]
                                                     # 10 steps over 8 primitives on the emulated robot
+    python bench/bench_scale.py recognition K [--model FILE]  # today's recognizer and the baseline, side by side
+    python bench/bench_scale.py teach [K] [--base-model FILE]  # palro teach record NEW --learn on a stack
+    python bench/bench_scale.py speed [K ...]       # hand BPTT vs batched autograd, float64 and float32
     python bench/bench_scale.py render              # scale.md and the plots from scale.json
 
 RNNPB part, per K: the first K generated gestures of the motion suite's TEST draw
@@ -702,8 +705,9 @@ def _render_issue28(data: dict) -> list[str]:
 
 
 def render(data: dict) -> str:
-    L = ["# Scale bench (issue 19)", "",
-         "Run: `nice -n 10 .venv/bin/python bench/bench_scale.py rnnpb 4 8 16 32` (one process per K), "
+    L = ["# Scale bench (issues 19, 28)", "",
+         "Run: `nice -n 10 .venv/bin/python bench/bench_scale.py rnnpb 4 8 16 32 [--save DIR]` (one process per K), "
+         "`... recognition K [--model DIR/kK.pt]`, `... teach 8 [--base-model DIR/k8.pt]`, `... speed 8 16 32`, "
          "`... compose`, `... render`. 1 torch thread; the machine's 2 cores were shared with other jobs "
          "(load averages below), so wall times were 2-8× the CPU times; the CPU times are this process's own.", ""]
     rn = data.get("rnnpb", {})
@@ -805,7 +809,38 @@ def render(data: dict) -> str:
 
 
 # What the numbers above do not meet, each with what was measured about it (this round's runs).
-GAPS = """## Goals not met, and why (measured)
+GAPS = """## Issue 28: goals met and not, and why (measured; the 2 cores were shared, loads 12-90)
+
+- **Teach to play** (`palro teach record NAME --learn`, one command; progress while it waits):
+  met in what it does — the new primitive played by the robot at r = 0 and on target (2/2), the
+  old ones still on target (16/16), through the bus between real processes (tests/test_teach_to_play.py).
+  **Not met in time: 42.8 s (400 iterations, load 50) and 64.9 s (600, the default, load 20-24)
+  from the end of the take to the first target, goal ≤ 15 s.** Where it went (table above): the
+  iterations (36.5 s / 50.4 s of wall for about 6-9 s of the trainer's CPU: the trainer got a
+  fraction of a core), calibration and store (3.4 s / 13.0 s), job start 1.0-2.5 s (9.4 s before the
+  warm-up of the first Adam), the generator 0.1-0.2 s, the transition to the start pose 0.3 s. Cut:
+  the iterations (1380 → 600), calibration (54 recognitions of three float64 passes over 81 + K PB
+  points → one float32 pass each), the first Adam's import of torch._dynamo (now warmed at the
+  trainer's start), the two processes of before. The side-by-side path of before (two commands,
+  1380 iterations) took 286-323 s at the same loads. What is left is CPU the machine did not
+  give: the trainer's own CPU during the command (table) is the time on an idle core.
+- **Recognition**: K = 8: met (100 % of 40 named at ±15 % warp, baseline 90 %; 9/10 strangers;
+  CPU p95 14 ms, baseline 99 ms). K = 16: 92.5 % named (baseline 83.8 %; goal 95 %): all six misses
+  are among test00, test12 and test15, whose learned PBs ended 0.007-0.010 apart (P = 4 for 16
+  primitives: the network cannot tell them apart by PB, whatever the search); 8/10 strangers refused
+  (baseline 9/10: random_4 passes the error and motion thresholds now that the PB-distance check is
+  gone). K = 32: not trained this round (a 9200-iteration training was stopped at 2500 after 28 min
+  on the shared cores), so only the latency is measured, on a network of the rule's sizes (144 units,
+  P = 5): **CPU p95 144 ms, wall 840 ms at load 13-17, goal ≤ 100 ms wall: not met**; the cost is
+  the 32 × 5 candidates of one pass with 144 units (before: 666 ms CPU, 1393 ms wall). Wall latency
+  at every K was 5-25× the CPU at these loads.
+- **Training speed ≥ 5×**: float32 (both implementations in float32, side by side) 8.1× at K = 4,
+  6.3× at K = 8 (met), 4.1× at K = 16 and 2.2× at K = 32 (not met); float64 6.1 / 4.9 / 2.7 / 1.6×.
+  With more units the per-step gemms dominate both implementations alike. float32 training's
+  fidelity was not measured (no full training fitted this round), so the default stays float64.
+- **Fidelity outside the suite** (priority 4) and **composition**: not worked on this round.
+
+## Issue 19: goals not met, and why (measured then; the recognition and speed items are superseded above)
 
 - **K = 32: 62/64 on target (97 %, goal ≥ 90 %: met), recognition not.** The one primitive off
   target, test25 (an elbow at 0.70 Hz), is frozen (0.00 kept) and its learned PB is 0.019 from
