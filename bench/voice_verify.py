@@ -143,7 +143,7 @@ def label(k: str) -> str:
         return LABEL[k]
     rule, m = ("words", k[5:]) if k.startswith("words") else ("score", k[5:])
     what = "phrase vs near words" if rule == "words" else "phrase vs near words and silence"
-    return f"+ Whisper, {what}, margin {m}" + (" (shipped rule)" if rule == "words" and float(m) == 0 else "")
+    return f"+ Whisper, {what}, margin {m}" + (" (shipped rule)" if rule == "words" and float(m) == -2 else "")
 
 
 def pc(a: list[int]) -> str:
@@ -158,7 +158,10 @@ def render(res: dict) -> str:
              "Near words: the engine's near words of \"good\" and \"bad\" (trained confusables said by "
              "this engine, and CONFUSABLE_HELD's, never seen by any part of palro) and other speech, each clean, "
              "at 10 dB SNR, reverberant and far-field. Rewards: \"good\" and \"bad\" in the five conditions. "
-             "The margin was not tuned on flite or Piper.", ""]
+             "The margin was chosen on the tune split only (espeak-ng and festival): the one with the fewest near "
+             "words accepted that keeps 90 % of the rewards the default hears right there. "
+             "The tables above this section in voice.md were measured with the keyword spotter before its rebuild "
+             "(issue 16); this section with the rebuilt one.", ""]
     for name, t in res["table"].items():
         e = res["engines"][name]
         ms = e.get("verifier_ms", {})
@@ -174,7 +177,7 @@ def render(res: dict) -> str:
             lines += ["", "Verifier time per reward (the encoder on at least 3 s, every candidate text and a "
                           f"free transcription, one thread, on the loaded machine): p50 {ms['p50']:.0f} ms, "
                           f"p95 {ms['p95']:.0f} ms over {ms['n']} rewards."]
-        ex = t.get("words+0", {}).get("examples")
+        ex = t.get("words-2", {}).get("examples")
         if ex:
             lines += ["", "Near words still accepted by the shipped rule: " + ", ".join(ex) + "."]
         lines.append("")

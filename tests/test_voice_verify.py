@@ -54,10 +54,10 @@ def test_whisper_scores_the_word_said_above_its_near_words():
     for text, voice in [("good", Voice("kal", 150, engine="flite")), ("bad", Voice("en-us", 150)),
                         ("good", Voice("en-us", 150))]:
         d = v.check(text, kws.level(pad(speak(text, voice), 0.2, 0.3)))
-        assert d.agreed and d.best_target == text, (text, voice, d.margin, d.best_competitor)
+        assert d.agreed and d.margin > 0 and d.best_target == text, (text, voice, d.margin, d.best_competitor)
     for near, as_ in [("hood", "good"), ("gold", "good"), ("not bad", "bad")]:
         d = v.check(as_, kws.level(pad(speak(near, Voice("en-us", 150)), 0.2, 0.3)))
-        assert not d.agreed, (near, d.margin, d.best_target, d.best_competitor)
+        assert d.margin < 0 and d.best_competitor == near, (near, d.margin, d.best_target, d.best_competitor)
     # The encoder read the utterance, not Whisper's 30 s window.
     enc = v.scorer.encode(np.zeros(16000, np.float32))
     assert np.asarray(enc).shape[1] == int(v.scorer.min_seconds * 100) // 2
@@ -107,9 +107,9 @@ def test_explain_shows_each_recogniser_and_why(tmp_path):
         assert part in text, text
 
 
-# Clips the grammar (with the reward check) takes for rewards although they are near words,
-# measured with bench/voice_verify.py's probe; and true rewards of two engines.
-NEAR = [("bed", Voice("slt", 150, engine="flite"))]
+# A near word the grammar (with the reward check) takes for "bad", and Whisper scores as "bud"
+# by more than the margin (measured on flite's bench clips: -3.5 nats); true rewards of flite.
+NEAR = [("bald", Voice("kal", 150, engine="flite"))]
 TRUE = [("good", Voice("awb", 150, engine="flite")), ("bad", Voice("kal", 150, engine="flite"))]
 
 
@@ -151,6 +151,6 @@ def test_a_near_word_is_refused_through_the_bus_and_a_true_reward_goes_through(s
     assert sorted(unverified) == sorted(true + [(-0.1, "bad")]), ("without the verifier the near word is a reward",
                                                                    plain)
     assert sorted(verified) == true, lines
-    near_line = [d for d in lines if d["file"].endswith("0_bed.wav")]
+    near_line = [d for d in lines if d["file"].endswith("0_bald.wav")]
     assert [d["reason"] for d in near_line] == ["not verified"], near_line
     assert near_line[0]["verifier"]["competitor"] != "good"

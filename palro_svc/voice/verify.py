@@ -11,8 +11,8 @@ Whisper (palro_svc/voice/whisper.py), the texts the utterance could be:
   confusables that share a word or a sound with it — never the bench's
   held-out confusables); optionally the empty text (nothing was said);
 
-and accepts when the best target is at least `margin` nats above the best
-competitor. Instructions are not verified: a wrong instruction costs a
+and accepts when the best target is at most `-margin` nats below the best
+competitor (margin −2: a near word must be clearly likelier to refuse). Instructions are not verified: a wrong instruction costs a
 trial, a wrong reward is written into the Q table.
 """
 
@@ -25,8 +25,10 @@ import numpy as np
 from palro_svc.voice.audio import RATE
 from palro_svc.voice.recognizer import Result, Vocabulary
 
-# Set on the tuning speech (espeak-ng and festival), never on a held-out engine: see docs/voice.md.
-DEFAULT_MARGIN = 0.0
+# Set on the tuning speech (espeak-ng and festival voices), never on a held-out engine
+# (bench/voice_verify.py): the margin with the fewest near words accepted that keeps
+# 90 % of the rewards the listener hears right without the verifier (21 of 23 there).
+DEFAULT_MARGIN = -2.0
 
 
 def _phones(words: set[str]) -> dict[str, list[str]]:
