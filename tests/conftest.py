@@ -32,6 +32,9 @@ MARKS_BY_FILE = {
     "test_demo.py": "slow",
     "test_dynamixel_demo.py": "slow",
     "test_tutorial.py::test_the_tutorial_runs_as_written_on_a_private_stack": "slow",
+    # Each trains a network (a keyword spotter; a model then a primitive added to it): minutes under load.
+    "test_voice_kws.py::test_the_build_script_reproduces_its_accuracy": "slow",
+    "test_teach_to_play.py::test_teach_record_learn_adds_the_take_to_the_model_and_the_robot_plays_it": "slow",
     "test_hardening_demo.py": "slow",
     "test_install.py": "slow",
     "test_generate_cli.py": "slow",
