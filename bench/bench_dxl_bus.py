@@ -25,6 +25,7 @@ and a few cycles with one servo silent: the SDK waits for its packet timeout.
 from __future__ import annotations
 
 import argparse
+import importlib.metadata
 import json
 import os
 import subprocess
@@ -206,14 +207,12 @@ def main():
     final_stats = json.loads(err.strip().splitlines()[-1]) if err.strip() else {}
     load1 = os.getloadavg()[0]
 
-    import dynamixel_sdk
-
     rows, out = [], {"configs": [], "silent": {}, "chain_stats": final_stats,
                      "bytes": {"sync_read": BYTES_SYNC_READ, "status": BYTES_STATUS, "sync_write": BYTES_SYNC_WRITE,
                                "cycle": BYTES_CYCLE, "fast_status": BYTES_FAST_STATUS,
                                "fast_cycle": BYTES_FAST_CYCLE},
                      "rounds": args.rounds, "cycles": args.cycles, "load": [load0, load1],
-                     "sdk": getattr(dynamixel_sdk, "__version__", "4.1.0?")}
+                     "sdk": importlib.metadata.version("dynamixel-sdk")}
     for (b, rd, fast), s in samples.items():
         cyc = np.add(s["read"], s["write"])
         limit = wire_limit_s(b, rd, fast)
