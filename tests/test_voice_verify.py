@@ -61,6 +61,12 @@ def test_whisper_scores_the_word_said_above_its_near_words():
     # The encoder read the utterance, not Whisper's 30 s window.
     enc = v.scorer.encode(np.zeros(16000, np.float32))
     assert np.asarray(enc).shape[1] == int(v.scorer.min_seconds * 100) // 2
+    # Every candidate gets all its decoder steps however long it is (a 6-token
+    # text scored alone was cut short, -inf, and a synonym lost to its own word).
+    assert np.isfinite(v.scorer.logp(enc, [" Yes, that is good."])).all()
+    syn = Verifier(Vocabulary(synonyms={"yes that is good": "good"}), scorer=v.scorer)
+    d = syn.check("good", kws.level(pad(speak("yes that is good", Voice("en-us", 150)), 0.2, 0.3)))
+    assert d.agreed and d.best_target == "yes that is good", (d.margin, d.best_target, d.best_competitor)
 
 
 def test_without_a_model_the_listener_says_so_in_one_line(tmp_path):

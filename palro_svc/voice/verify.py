@@ -100,7 +100,7 @@ class Verifier:
         clips Whisper finds it likeliest for true rewards as well (Piper's
         "bad" by 11 nats, bench/results/voice_verify.md), and noises are the
         grammar's and the reward check's to refuse (0 of flite's 150 pass)."""
-        from palro_svc.voice.whisper import WhisperScorer, whisper_text
+        from palro_svc.voice.whisper import WhisperScorer, whisper_texts
 
         self.vocab = vocab.normalised()
         self.margin = margin
@@ -116,8 +116,8 @@ class Verifier:
 
         self.phrases = {"good": of(v.good), "bad": of(v.bad)}
         others = of(v.instructions) + near_words(v)
-        self._text = {p: whisper_text(p) for p in self.phrases["good"] + self.phrases["bad"] + others}
-        self._text["(nothing)"] = ""
+        self._text = {p: whisper_texts(p) for p in self.phrases["good"] + self.phrases["bad"] + others}
+        self._text["(nothing)"] = [""]
         self.others = others + (["(nothing)"] if silence else [])
         self.describe = (f"Whisper {self.scorer.path.name} scores {len(self._text)} texts; a reward is published "
                          f"when its phrase beats the opposite reward, the instructions, {len(near_words(v))} "
@@ -130,8 +130,11 @@ class Verifier:
     def check(self, kind: str, x: np.ndarray) -> Verdict:
         targets, competitors = self.candidates(kind)
         names = targets + competitors
-        s = self.scorer.score(x, [self._text[n] for n in names], free=self.transcribe)
-        lp = dict(zip(names, (float(v) for v in s.logp)))
+        flat = [(n, t) for n in names for t in self._text[n]]
+        s = self.scorer.score(x, [t for _, t in flat], free=self.transcribe)
+        lp: dict[str, float] = {}
+        for (n, _), v in zip(flat, s.logp):   # a phrase scores as its likeliest written form
+            lp[n] = max(lp.get(n, -np.inf), float(v))
         bt = max(targets, key=lp.__getitem__)
         bc = max(competitors, key=lp.__getitem__)
         m = lp[bt] - lp[bc]

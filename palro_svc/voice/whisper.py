@@ -88,6 +88,25 @@ def whisper_text(phrase: str) -> str:
     return " " + s[0].upper() + s[1:] + "."
 
 
+CONTRACTIONS = {"that is": "that's", "it is": "it's", "do not": "don't", "i am": "I'm", "you are": "you're"}
+
+
+def whisper_texts(phrase: str) -> list[str]:
+    """The ways Whisper may write a phrase: as said, and with the contractions
+    it prefers ("yes that is good" -> " Yes, that's good."; measured: without
+    the contracted form the synonym scored 6 nats under its own word "good")."""
+    out = [whisper_text(phrase)]
+    if "," in out[0]:
+        out.append(out[0].replace(",", "", 1))   # "Yes that is good.": measured, Whisper leaves the comma out
+    p = " " + phrase.strip().lower() + " "
+    for a, b in CONTRACTIONS.items():
+        if f" {a} " in p:
+            p = p.replace(f" {a} ", f" {b} ")
+    if p.strip() != phrase.strip().lower():
+        out.append(whisper_text(p.strip()))
+    return out
+
+
 @dataclass
 class Scored:
     texts: list[str]
@@ -148,8 +167,11 @@ class WhisperScorer:
         n = max(len(t) for t in toks)
         enc_np = np.asarray(enc)
         batch = self._ct2.StorageView.from_array(np.ascontiguousarray(np.repeat(enc_np, len(texts), 0)))
-        # max_length counts the start sequence: n forced steps and one free step.
-        res = self.model.generate(batch, [self.sot + t for t in toks], max_length=len(self.sot) + n + 1,
+        # n forced steps and one free step are needed. CTranslate2 4.9 returns
+        # fewer steps than max_length - len(sot) when the prompt has a forced
+        # tail (measured: 4 steps for max_length 9 and a 6-token tail), so the
+        # bound is generous; a candidate still cut short scores -inf below.
+        res = self.model.generate(batch, [self.sot + t for t in toks], max_length=2 * (len(self.sot) + n + 1),
                                   beam_size=1, return_logits_vocab=True, suppress_blank=False, suppress_tokens=[])
         out = np.empty(len(texts))
         for i, (t, r) in enumerate(zip(toks, res)):
