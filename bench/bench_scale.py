@@ -599,6 +599,50 @@ def plots(data: dict) -> list[str]:
     import matplotlib.pyplot as plt
 
     made = []
+    te, rc = data.get("teach"), data.get("recognition")
+    if te and rc:  # issue 28: where the teach-to-play wait goes, and recognition against K
+        fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
+        t = te["teach"]
+        parts = [("job start", t["queued_started_s"]), ("iterations", t["iterations_s"]),
+                 ("calibration + store", t["calibration_store_s"]), ("generator", t["generator_s"]),
+                 ("transition", t["transition_s"])]
+        left = 0.0
+        for (label, v), c in zip(parts, ("tab:gray", "tab:red", "tab:orange", "tab:blue", "tab:green")):
+            a1.barh(1, v, left=left, color=c, label=label)
+            left += v
+        b = te["before"]
+        a1.barh(0, b["train_wall_s"], color="tab:red", alpha=0.5, label="before: train --from")
+        a1.barh(0, b["generate_wall_s"], left=b["train_wall_s"], color="tab:purple", alpha=0.5, label="before: generate")
+        a1.axvline(15, color="k", ls="--", lw=1, label="goal 15 s")
+        a1.set_yticks([0, 1], [f"before ({b['iterations']} it)", f"teach --learn ({t['iterations']} it)"])
+        a1.set_xlabel(f"seconds after the end of the take (load {t['load_avg'][0]:.0f}, shared 2 cores)")
+        a1.set_title(f"Teach to play, K = {te['K']} learned")
+        a1.set_ylim(-0.5, 2.2)  # room above the bars for the legend
+        a1.legend(fontsize=7, loc="upper right", ncol=2)
+        ks = sorted(int(k) for k in rc if not rc[k].get("latency_only"))
+        for label, m in (("today", "o-"), ("baseline", "s--")):
+            k_ = [k for k in ks if label in rc[str(k)]]
+            a2.plot(k_, [rc[str(k)][label]["accuracy"] for k in k_], m, label=f"{label}: variants named")
+        a2.set_ylim(0.5, 1.02)
+        a2.axhline(0.95, color="k", ls=":", lw=1)
+        a2.set_xlabel("primitives K")
+        a2.set_ylabel("share of variants named (±15 % warp)")
+        a3 = a2.twinx()
+        kl = sorted(int(k) for k in rc)
+        for label, m, c in (("today", "^-", "tab:red"), ("baseline", "v--", "tab:purple")):
+            k_ = [k for k in kl if label in rc[str(k)]]
+            a3.plot(k_, [rc[str(k)][label]["cpu_ms_p95"] for k in k_], m, color=c, alpha=0.7,
+                    label=f"{label}: CPU p95 ms per window")
+        a3.set_yscale("log")
+        a3.set_ylabel("CPU ms per window (p95)")
+        a2.legend(fontsize=7, loc="lower left")
+        a3.axhline(100, color="tab:red", ls=":", lw=1)  # the latency goal (wall) at K = 32
+        a3.legend(fontsize=7, loc="upper center")
+        a2.set_title("Recognition against K")
+        fig.tight_layout()
+        fig.savefig(RESULTS / "scale_issue28.png", dpi=110)
+        plt.close(fig)
+        made.append("scale_issue28.png")
     rn = data.get("rnnpb", {})
     if rn:
         ks = sorted(int(k) for k in rn)
@@ -814,16 +858,18 @@ GAPS = """## Issue 28: goals met and not, and why (measured; the 2 cores were sh
 - **Teach to play** (`palro teach record NAME --learn`, one command; progress while it waits):
   met in what it does — the new primitive played by the robot at r = 0 and on target (2/2), the
   old ones still on target (16/16), through the bus between real processes (tests/test_teach_to_play.py).
-  **Not met in time: 42.8 s (400 iterations, load 50) and 64.9 s (600, the default, load 20-24)
-  from the end of the take to the first target, goal ≤ 15 s.** Where it went (table above): the
-  iterations (36.5 s / 50.4 s of wall for about 6-9 s of the trainer's CPU: the trainer got a
-  fraction of a core), calibration and store (3.4 s / 13.0 s), job start 1.0-2.5 s (9.4 s before the
-  warm-up of the first Adam), the generator 0.1-0.2 s, the transition to the start pose 0.3 s. Cut:
-  the iterations (1380 → 600), calibration (54 recognitions of three float64 passes over 81 + K PB
-  points → one float32 pass each), the first Adam's import of torch._dynamo (now warmed at the
-  trainer's start), the two processes of before. The side-by-side path of before (two commands,
-  1380 iterations) took 286-323 s at the same loads. What is left is CPU the machine did not
-  give: the trainer's own CPU during the command (table) is the time on an idle core.
+  **Not met in time: end of the take → first target 43.0 s (the table: 600 iterations, the default,
+  load 11-12), goal ≤ 15 s.** Three runs: 400 iterations at load 50: 42.8 s (trainer CPU 9.0 s);
+  600 at load 20-24: 64.9 s (13.6 s); 600 at load 11-12: 43.0 s (10.7 s). Where it went: the
+  iterations (36-50 s of wall for a few seconds of the trainer's CPU: the trainer got a fraction
+  of a core), calibration and store (3-13 s), job start 1.0-2.5 s (9.4 s before the first Adam's
+  import was warmed at the trainer's start), the generator 0.1-0.2 s, the transition to the start
+  pose 0.3 s. Cut: the iterations (1380 → 600), calibration (54 recognitions of three float64 passes
+  over 81 + K PB points → one float32 pass each), that import, the two processes of before. The path
+  of before, side by side on the same stack and base (two commands, 1380 iterations): 323 s, 96 s,
+  189 s in the same three runs. What is left is CPU the shared machine did not give: the trainer's
+  own CPU during the command, 10.7 s in the table's run, is about what an idle core would take,
+  and it is not measured here.
 - **Recognition**: K = 8: met (100 % of 40 named at ±15 % warp, baseline 90 %; 9/10 strangers;
   CPU p95 14 ms, baseline 99 ms). K = 16: 92.5 % named (baseline 83.8 %; goal 95 %): all six misses
   are among test00, test12 and test15, whose learned PBs ended 0.007-0.010 apart (P = 4 for 16
