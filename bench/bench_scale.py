@@ -757,6 +757,9 @@ def render(data: dict) -> str:
     rn = data.get("rnnpb", {})
     if rn:
         L += ["## RNNPB: K primitives (TEST draw of the generated gestures), sizes by the sizing rule", "",
+              "(Issue 19's run. Its recognition columns are the recognizer of before, at ±10 % warps; issue 28's "
+              "recognizer, at ±15 %, is in \"Recognition (issue 28)\" below. Its \"adding a primitive\" row is the "
+              "1380-iteration extension of before; the 600-iteration one is in \"Teach to play\".)", "",
               "| K | hidden / PB / iterations | on target r=0 | r=0.3 | all | training wall / CPU s | CPU s per primitive "
               "| export (calibration) s | model KB | parameters | variants named | strangers refused | "
               "recognition p95 ms (CPU) | peak RSS MB | load |",
