@@ -189,6 +189,7 @@ def main() -> None:
     ap.add_argument("--model", default=None, help="the Whisper model (directory or name)")
     ap.add_argument("--quick", action="store_true", help="fewer voices (a smoke run)")
     ap.add_argument("--out", type=Path, default=RESULTS / "voice_verify.json")
+    ap.add_argument("--engines", default="", help="only these engines (flite,piper,tune)")
     ap.add_argument("--rescore", action="store_true", help="recompute the tables from --out's rows (no decoding)")
     args = ap.parse_args()
     if args.rescore:
@@ -206,6 +207,8 @@ def measure(args) -> dict:
     rec.verifier.transcribe = True   # the free-transcription rules
     res: dict = {"load_before": os.getloadavg(), "describe": rec.describe, "quick": args.quick, "engines": {}}
     for name, (vs, seed) in engines(args.quick).items():
+        if args.engines and name not in args.engines.split(","):
+            continue
         t0 = time.time()
         if args.quick:
             # The rewards and the near words of the reward words only: instructions are never
