@@ -880,9 +880,10 @@ GAPS = """## Issue 28: goals met and not, and why (measured; the 2 cores were sh
   (baseline 9/10: random_4 passes the error and motion thresholds now that the PB-distance check is
   gone). K = 32: not trained this round (a 9200-iteration training was stopped at 2500 after 28 min
   on the shared cores), so only the latency is measured, on a network of the rule's sizes (144 units,
-  P = 5): **CPU p95 144 ms, wall 840 ms at load 13-17, goal ≤ 100 ms wall: not met**; the cost is
-  the 32 × 5 candidates of one pass with 144 units (before: 666 ms CPU, 1393 ms wall). Wall latency
-  at every K was 5-25× the CPU at these loads.
+  P = 5): **CPU p95 144 ms, wall 840 ms at load 13-17, goal ≤ 100 ms wall: not met**; the baseline
+  side by side on the same network: 770 ms CPU, 4690 ms wall (issue 19's run: 666 / 1393). The cost
+  is the 32 × 5 candidates of one pass with 144 units. Wall latency at every K was 5-25× the CPU at
+  these loads; calibration at export grows with it (192 windows at K = 32: 274 s wall at load 13-17).
 - **Training speed ≥ 5×**: float32 (both implementations in float32, side by side) 8.1× at K = 4,
   6.3× at K = 8 (met), 4.1× at K = 16 and 2.2× at K = 32 (not met); float64 6.1 / 4.9 / 2.7 / 1.6×.
   With more units the per-step gemms dominate both implementations alike. float32 training's
