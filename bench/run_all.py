@@ -7,7 +7,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 BENCHES = ["bench_robot.py", "bench_rnnpb.py", "bench_generator.py", "bench_act.py", "bench_coordinator.py",
-           "bench_voice.py"]
+           "bench_voice.py", "bench_realtime.py", "bench_dxl_bus.py", "bench_dxl_latency.py"]
 
 if __name__ == "__main__":
     failed = []
