@@ -47,8 +47,9 @@ from palro_svc.voice import kws  # noqa: E402
 from palro_svc.voice.audio import blocks_of  # noqa: E402
 from palro_svc.voice.recognizer import (  # noqa: E402
     CONF_BIAS, CONF_WEIGHTS, DEFAULT_THRESHOLD, FEATURES, Recognizer, RecognizerConfig, Segmenter, Vocabulary,
-    confidence, make_recognizer,
+    confidence,
 )
+from palro_svc.voice.assemble import make_recognizer  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 ONLY: list[str] = []   # --only: the recognisers to run in compare

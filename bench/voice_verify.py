@@ -37,7 +37,8 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 from bench.voice_heldout import PIPER, SPEEDS, build  # noqa: E402
 from palro_svc.voice import kws  # noqa: E402
 from palro_svc.voice.audio import blocks_of  # noqa: E402
-from palro_svc.voice.recognizer import RecognizerConfig, Segmenter, Vocabulary, make_recognizer  # noqa: E402
+from palro_svc.voice.assemble import make_recognizer  # noqa: E402
+from palro_svc.voice.recognizer import RecognizerConfig, Segmenter, Vocabulary  # noqa: E402
 from palro_svc.voice.synth import Voice, engine_available  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"

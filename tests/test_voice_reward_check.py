@@ -12,9 +12,8 @@ import subprocess
 import pytest
 
 from palro_svc.voice.audio import write_wav
-from palro_svc.voice.recognizer import (
-    Recognizer, RecognizerConfig, RewardChecked, Segmenter, Vocabulary, make_recognizer,
-)
+from palro_svc.voice.assemble import make_recognizer
+from palro_svc.voice.recognizer import Recognizer, RecognizerConfig, RewardChecked, Segmenter, Vocabulary
 from palro_svc.voice.synth import Voice, pad, speak
 from tests.conftest import PALRO, ROOT, free_port
 

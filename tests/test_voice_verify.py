@@ -16,7 +16,8 @@ import pytest
 
 from palro_svc.voice import kws
 from palro_svc.voice.audio import write_wav
-from palro_svc.voice.recognizer import RecognizerConfig, Segmenter, Vocabulary, make_recognizer
+from palro_svc.voice.assemble import make_recognizer
+from palro_svc.voice.recognizer import RecognizerConfig, Segmenter, Vocabulary
 from palro_svc.voice.synth import Voice, pad, speak
 from tests.conftest import PALRO, ROOT, free_port
 

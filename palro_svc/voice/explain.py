@@ -16,8 +16,9 @@ from pathlib import Path
 import numpy as np
 
 from palro_svc.voice.audio import RATE, blocks_of, read_wav
+from palro_svc.voice.assemble import make_recognizer
 from palro_svc.voice.recognizer import (FEATURES, KwsRecognizer, Recognizer, RecognizerConfig, Result, Segmenter,
-                                        Vocabulary, make_recognizer)
+                                        Vocabulary)
 
 REASONS = {
     "low confidence": "the recogniser's confidence is under its threshold",

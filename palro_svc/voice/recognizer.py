@@ -442,27 +442,6 @@ class RewardChecked:
         return self.finish(0.0, len(x) / RATE)
 
 
-def make_recognizer(vocab: Vocabulary, cfg: RecognizerConfig | None = None, progress=None):
-    """The recogniser `cfg.engine` names."""
-    cfg = cfg or RecognizerConfig()
-    if cfg.verify not in ("", "whisper"):
-        raise BadRequest(f"unknown verifier {cfg.verify!r}: use whisper")
-    if cfg.engine == "kws" or cfg.user:
-        rec = KwsRecognizer(vocab, cfg, progress=progress)
-    elif cfg.engine == "sphinx":
-        rec = Recognizer(vocab, cfg)
-        checker = reward_checker(rec.vocab) if cfg.reward_check else None
-        rec = RewardChecked(rec, checker) if checker is not None else rec
-    else:
-        raise BadRequest(f"unknown recogniser {cfg.engine!r}: use kws or sphinx")
-    if cfg.verify == "whisper":
-        from palro_svc.voice.verify import DEFAULT_MARGIN, Verified, Verifier
-
-        margin = DEFAULT_MARGIN if cfg.verify_margin is None else cfg.verify_margin
-        rec = Verified(rec, Verifier(rec.vocab, cfg.verify_model, margin))
-    return rec
-
-
 def reward_checker(vocab: Vocabulary) -> KwsRecognizer | None:
     """The shipped keyword spotter, when it knows every reward phrase of the
     vocabulary and both kinds are there to compare (else no check: adapting

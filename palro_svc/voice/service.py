@@ -29,7 +29,8 @@ from palro_svc.bus.keys import RobotKeys
 from palro_svc.errors import BusError, PalroError
 from palro_svc.voice.audio import BLOCK, RATE, Microphone, blocks_of, read_wav
 from palro_svc.voice.kws import Leveller, level
-from palro_svc.voice.recognizer import RecognizerConfig, Result, Segmenter, Vocabulary, make_recognizer
+from palro_svc.voice.assemble import make_recognizer
+from palro_svc.voice.recognizer import RecognizerConfig, Result, Segmenter, Vocabulary
 
 log = logging.getLogger("palro.listener")
 
