@@ -37,6 +37,7 @@ nav:
   - How-to:
       - Using palro, step by step: usage.md
       - Installing: how-to/install.md
+      - A real robot (Dynamixel): hardware.md
       - Voice: how-to/voice.md
       - Many machines: how-to/many-machines.md
       - The secure bus: how-to/secure.md
