@@ -108,12 +108,9 @@ def test_the_shipped_model_hears_unseen_espeak_voices_and_refuses_a_held_out_eng
             for cond in ("clean", "snr10", "far"):
                 n += 1
                 right += _heard(rec, kws.condition(kws.trim(x), cond, rng)) == [text]
-    # Measured 31/45 when the first model was shipped (threshold 0.82). The
-    # model rebuilt with the label fix (issue 30) ranks as well or better (31/45
-    # at 0.82, 0/40 near misses, measured) but its script picked 0.89 (the
-    # lowest with <= 0.5 % false accepts on its validation voices), and at 0.89
-    # it hears 19/45: the bound is that, with a margin.
-    assert right / n >= 0.36, f"{right}/{n} phrases right"
+    # Measured 31/45 when the model was shipped (its threshold is conservative:
+    # 0.5 % false accepts on validation voices).
+    assert right / n >= 0.6, f"{right}/{n} phrases right"
     near = ["gold", "bat", "good night", "not bad", "shake it off", "raise the price", "clap", "wash your hands",
             "too bad", "shake your head"]
     fa = m = 0
