@@ -121,6 +121,10 @@ class EmulatedChain:
         self._out = self._bus.out
         self._framer = Framer()
         self._last_rx = self._first_seen = 0.0
+        # When the wire is next free: the bus is half duplex, so an instruction
+        # the host writes while an earlier one (a Sync Write, which nobody
+        # answers) is still on the wire starts after it, not when the pty has it.
+        self._wire_free = 0.0
 
     # --- life --------------------------------------------------------------
     @property
@@ -315,12 +319,14 @@ class EmulatedChain:
         if self._framer.garbage > garbage:
             self.stats.refused["header"] += self._framer.garbage - garbage
         baud = self.current_baudrate()
-        t = self._first_seen
+        t = max(self._first_seen, self._wire_free)
         for p in packets:
             t += p.size * 10.0 / baud
             self.stats.packets += 1
             with self._lock:
                 t = self._bus.serve(p, t, baud)
+        if packets:
+            self._wire_free = t
         self._first_seen = t_seen
 
     def current_baudrate(self) -> int:

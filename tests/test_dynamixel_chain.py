@@ -409,6 +409,26 @@ def test_the_wire_time_follows_the_baud_rate_the_host_set(sdk):
             host.close()
 
 
+def test_an_instruction_behind_an_unanswered_sync_write_waits_for_the_wire(sdk):
+    # The bus is half duplex: a Sync Write (nobody answers it) of 5 goals, 39
+    # bytes, is still on the wire when the host, which does not wait for it,
+    # sends the Sync Read; the read's instruction goes out after it. So the
+    # answers end no earlier than (39 + 19 + 5 * 21) bytes * 10 bits after the
+    # write started: 28.3 ms at 57600 baud (the read alone would be 21.5 ms).
+    specs = [ServoSpec(id=i, return_delay_us=0) for i in range(1, 6)]
+    with EmulatedChain(specs) as chain:
+        host = Host(sdk, chain, 57600)
+        try:
+            for _ in range(3):
+                t0 = time.perf_counter()
+                assert host.sync_write_goals({i: 2048 for i in range(1, 6)}) == sdk.COMM_SUCCESS
+                _, result = host.sync_read(range(1, 6))
+                assert result == sdk.COMM_SUCCESS
+                assert time.perf_counter() - t0 >= (39 + 19 + 5 * 21) * 10 / 57600
+        finally:
+            host.close()
+
+
 def test_hardware_error_sets_the_alert_bit_turns_torque_off_and_reboot_clears_it(host, sdk, chain):
     assert host.ph.write1ByteTxRx(host.port, 8, 64, 1) == (sdk.COMM_SUCCESS, 0)
     chain.hardware_error(8, 0x20)  # overload: in the default Shutdown 0x34
