@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from bench.common import percentiles, write_results  # noqa: E402
+from bench.common import machine_load, percentiles, write_results  # noqa: E402
 
 IDS = list(range(1, 21))
 BAUDS = [1_000_000, 2_000_000, 3_000_000, 4_000_000]
@@ -249,9 +249,8 @@ def main():
     sl = {b: out["silent"].get(str(b), {}).get("cycle_ms", {}).get("p50", float("nan")) for b in (BAUDS[0], BAUDS[-1])}
     md = f"""# Dynamixel bus cycle, 20 servos (issue 26)
 
-`python bench/bench_dxl_bus.py --rounds {args.rounds} --cycles {args.cycles}`, run at `nice -n 5` on a
-machine shared with five other engineers' tests and benches (2 cores; load average {load0:.1f} at the
-start, {load1:.1f} at the end), so every figure above the wire limit is inflated by waiting for a core.
+`python bench/bench_dxl_bus.py --rounds {args.rounds} --cycles {args.cycles}`, run at `nice -n 5` on
+{machine_load(load0, load1)}.
 One cycle = one GroupSyncRead of address 126, 10 bytes (Present Current, Velocity, Position) + one
 GroupSyncWrite of Goal Position (116, 4 bytes), servos 1..20, through dynamixel_sdk {out['sdk']} and pyserial on
 the emulated chain (`python -m palro_sim.dynamixel_chain`, its own process), which delivers each status packet
@@ -279,8 +278,10 @@ error, mostly waiting for a core); "failed reads" are GroupSyncRead results othe
 (byte by byte, as it builds and checks every packet) costs {costs['sdk_crc']:.2f} ms; the emulator's handling
 of one 20-servo sync read costs {costs['chain_sync_read']:.2f} ms and of one sync write
 {costs['chain_sync_write']:.2f} ms. The SDK busy-polls pyserial for the whole read, keeping a core busy, so
-on 2 shared cores the emulator process often waits for one ("chain late"). The SDK's LATENCY_TIMER (16 ms)
-only enters its timeouts: it costs nothing while every servo answers.
+on a busy machine the emulator process waits for a core ("chain late"). The SDK's LATENCY_TIMER (16 ms)
+only enters its timeouts: it costs nothing while every servo answers. The host does not wait for its Sync
+Write to leave the wire (nobody answers it), so the cycle's "write" column is the SDK's own time, and the
+write's wire time is paid by the next Sync Read, whose instruction goes out after it (the bus is half duplex).
 
 ## One ping
 

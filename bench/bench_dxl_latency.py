@@ -18,7 +18,7 @@ sim` process on a private router:
   monotonic clock as the send.
 
 Rounds alternate which robot goes first; medians over the rounds, with their
-range. The machine is shared with other work (its load average is recorded).
+range. The load average is recorded: on a shared machine, waits for a core show.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from bench.common import Stack, percentiles, write_results  # noqa: E402
+from bench.common import Stack, machine_load, percentiles, write_results  # noqa: E402
 
 JOINT = "l_shoulder_pitch"
 RATE_HZ = 100.0
@@ -211,9 +211,7 @@ def main() -> None:
 velocity limit), to the PyBullet emulator (`palro sim`) and to `palro sim --backend dynamixel` (control at
 {rates} Hz, `--physics-hz`, states at the control rate up to 100 Hz) on an emulated chain of 20 XM430-W350 (OP3 ids, return delay 0) at {args.baud}
 baud, rounds interleaved; median over {args.rounds} rounds (min–max). The emulator's rows are measured
-beside each dynamixel rate. **Shared machine**: 2 cores used by five other engineers' builds, tests and
-benches at the same time (load average {load0:.1f} at start, {load1:.1f} at the end): every figure above the
-wire's is waiting for a core.
+beside each dynamixel rate. Run on {machine_load(load0, load1)}.
 
 | control | | p50 | p99 |
 |---|---|---|---|
@@ -223,10 +221,9 @@ The node applies a target the moment it arrives (palro_svc/robot/node.py) and th
 in the same call: one Sync Write of 20 goals, {14 + 5 * 20} bytes, {(14 + 5 * 20) * 10 / args.baud * 1e6:.0f} µs on
 the wire at {args.baud} baud. What the emulator does not have to wait for is the bus: the node holds one lock
 for every backend call, and a control step's Sync Read of 20 servos holds it for its whole exchange (454 bytes,
-{454 * 10 / args.baud * 1e3:.1f} ms on the wire; on this loaded machine the emulated chain took 10–15 ms a cycle,
-bench/results/dxl_bus.md), so a target waits for the read in progress, and a loop that falls behind on a
-busy core takes the lock again at once. Lowering the control rate did not help here (50 Hz vs 100 Hz: within the
-rounds' spread); doing the bus exchange outside the node's lock would.
+{454 * 10 / args.baud * 1e3:.1f} ms on the wire; bench/results/dxl_bus.md has the cycle), so a target that arrives
+during a read waits for the rest of it: up to one read's wire time, which is what the p99 rows add to the emulator's.
+On a busy core a loop that falls behind takes the lock again at once, and the wait grows with it.
 Targets matched to a goal write within {MATCH_WINDOW_S:g} s: {matched} of {args.targets} per round.
 The emulated chain's worst lateness serving a packet: {chain_late * 1e3:.1f} ms.
 """

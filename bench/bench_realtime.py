@@ -12,8 +12,8 @@ tests/independent_client.py) puts the robot in follow, streams 100 Hz arm
 targets at it and reads the robot's own state stamps and status.
 
 Cases, in rounds interleaved in one run (each case once per pass, the order
-rotated from pass to pass) so that the load other processes put on this
-shared 2-core machine falls on every case alike:
+rotated from pass to pass) so that the load other processes put on the
+machine falls on every case alike:
 
 - alone: the robot and the probe;
 - training: a K = 16 model training at full speed (16 takes, 20 joints);
@@ -629,8 +629,8 @@ def markdown(r: dict, cases: list[dict], checks: list) -> str:
         f"`python bench/bench_realtime.py --passes {len(r['order'])} --seconds {r['seconds']:g}{flag}` "
         f"({r['when']}): {pri}. A probe written from proto/ alone streams 100 Hz targets and reads the robot's "
         f"stamps and status. Rounds of {r['settle_s']:g} s settling + {r['seconds']:g} s measured, interleaved "
-        f"({order}), on a shared {r['cpus']}-core machine on which other engineers' tests and benches ran: the "
-        "load average is given beside every result.",
+        f"({order}), on a {r['cpus']}-core machine: the load average is given beside every result (what other "
+        "jobs add to it falls on every case alike).",
         "",
         "| goal | met | measured |",
         "|---|---|---|",

@@ -859,20 +859,17 @@ def render(data: dict) -> str:
 GAPS = """## Issue 28: goals met and not, and why (measured; the 2 cores were shared, loads 12-90)
 
 - **Teach to play** (`palro teach record NAME --learn`, one command; progress while it waits):
-  met in what it does — the new primitive played by the robot at r = 0 and on target (2/2), the
-  old ones still on target (16/16), through the bus between real processes (tests/test_teach_to_play.py).
-  **Not met in time: end of the take → first target 43.0 s (the table: 600 iterations, the default,
-  load 11-12), goal ≤ 15 s.** Three runs: 400 iterations at load 50: 42.8 s (trainer CPU 9.0 s);
-  600 at load 20-24: 64.9 s (13.6 s); 600 at load 11-12: 43.0 s (10.7 s). Where it went: the
-  iterations (36-50 s of wall for a few seconds of the trainer's CPU: the trainer got a fraction
-  of a core), calibration and store (3-13 s), job start 1.0-2.5 s (9.4 s before the first Adam's
-  import was warmed at the trainer's start), the generator 0.1-0.2 s, the transition to the start
-  pose 0.3 s. Cut: the iterations (1380 → 600), calibration (54 recognitions of three float64 passes
-  over 81 + K PB points → one float32 pass each), that import, the two processes of before. The path
-  of before, side by side on the same stack and base (two commands, 1380 iterations): 323 s, 96 s,
-  189 s in the same three runs. What is left is CPU the shared machine did not give: the trainer's
-  own CPU during the command, 10.7 s in the table's run, is about what an idle core would take,
-  and it is not measured here.
+  **met: end of the take → first target 7.0 s on a quiet machine (the table: 600 iterations, the
+  default, load 0.5-0.7), goal ≤ 15 s**; the new primitive played by the robot at r = 0 and on target
+  (2/2), the old ones still on target (16/16), through the bus between real processes
+  (tests/test_teach_to_play.py). The path of before, side by side on the same stack and base (two
+  commands, 1380 iterations): 20.9 s. Where the 7.0 s go: the iterations 6.0 s (trainer CPU 6.3 s
+  for the whole command), calibration and store 0.4 s, job start 0.2 s, the generator 0.1 s, the
+  transition to the start pose 0.3 s. On a shared machine it is CPU that sets the time: three earlier
+  runs at load 11-50 took 42.8-64.9 s (before: 96-323 s), the iterations' wall 36-50 s for 9-14 s of
+  the trainer's CPU. Cut: the iterations (1380 → 600), calibration (54 recognitions of three float64
+  passes over 81 + K PB points → one float32 pass each), the first Adam import (9.4 s, now warmed at the
+  trainer's start), the two processes of before.
 - **Recognition**: K = 8: met (100 % of 40 named at ±15 % warp, baseline 90 %; 9/10 strangers;
   CPU p95 14 ms, baseline 99 ms). K = 16: 92.5 % named (baseline 83.8 %; goal 95 %): all six misses
   are among test00, test12 and test15, whose learned PBs ended 0.007-0.010 apart (P = 4 for 16

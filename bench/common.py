@@ -67,6 +67,18 @@ def machine() -> dict:
     return {"cpus": os.cpu_count(), "python": platform.python_version(), "machine": platform.machine()}
 
 
+def machine_load(load0: float, load1: float) -> str:
+    """How busy the machine was, in words a results page can say: a figure
+    above a wire's or a clock's floor means something else on a quiet machine
+    than on one shared with other jobs."""
+    cores = os.cpu_count() or 1
+    where = (f"{cores} cores; load average {load0:.1f} at the start, {load1:.1f} at the end")
+    if max(load0, load1) < cores:
+        return f"a quiet machine ({where})"
+    return (f"a machine shared with other jobs ({where}), so every figure above the floor is inflated "
+            f"by waiting for a core")
+
+
 def write_results(name: str, data: dict, table_md: str) -> None:
     RESULTS.mkdir(parents=True, exist_ok=True)
     data = {"bench": name, "when": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "machine": machine(), **data}
