@@ -192,9 +192,57 @@ def test_control_loop_keeps_its_deadlines_beside_training_renders_clients_and_a_
               f"{worst * 1e3:.1f} ms), loop overruns {overruns}, {loads.renders} renders, {loads.queries} queries, "
               f"{loads.sent} targets sent; robot scheduling: {getattr(last, 'scheduling', '?')}")
     print(report)
+    # Answering 20 clients' flood of queries is the node's job: it must not
+    # read as a loop that spins and cost the robot its real-time policy.
+    assert "dropped" not in getattr(last, "scheduling", ""), report
     assert late <= MAX_LATE_STATES, report
     if overruns is not None:
         assert overruns <= MAX_LOOP_OVERRUNS, report
+
+
+# A robot node whose backend spins for 7 ms in every read (a port polled in a
+# loop, as the SDK's own wait did): ~0.7 of a core on the control loop's
+# thread, which reads once per state, 100 a second.
+SPINNING_NODE = """
+import sys, threading, time
+from palro_svc.bus import BusConfig
+from palro_svc.robot.node import NodeConfig, run
+from palro_svc.robot.skeleton import SkeletonBackend
+
+class Spinning(SkeletonBackend):
+    def read(self):
+        t = time.perf_counter()
+        while time.perf_counter() - t < 0.007:
+            pass
+        return super().read()
+
+stop = threading.Event()
+threading.Timer(float(sys.argv[2]), stop.set).start()
+run(Spinning(control_hz=100.0), BusConfig(mode="client", connect=[sys.argv[1]], robot="r1"),
+    NodeConfig(control_hz=100.0), stop)
+"""
+
+
+@pytest.mark.timeout(120)
+def test_a_control_loop_that_spins_drops_its_real_time_policy_and_says_so(stack):
+    node = subprocess.Popen([sys.executable, "-c", SPINNING_NODE, stack.endpoint, "30"], env=stack.env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        with bus.open_session(stack.bus_config()) as s:
+            status, sub = bus.subscribe_latest(s, KEYS.status, robot_pb2.RobotStatus)
+            deadline, seen = time.monotonic() + 25, ""
+            while time.monotonic() < deadline and "dropped" not in seen:
+                m = status.peek()
+                seen = m.scheduling if m is not None else ""
+                time.sleep(0.2)
+            sub.undeclare()
+    finally:
+        node.terminate()
+        out = node.communicate(timeout=30)[0]
+    if "refused" in seen:
+        pytest.skip(f"no real-time policy to drop here ({seen})")
+    assert "real-time dropped: the control loop used" in seen, (seen, out[-2000:])
+    assert "the control loop used" in out and "back to SCHED_OTHER" in out, out[-2000:]
 
 
 @pytest.mark.parametrize("field", ["yaw", "pitch", "distance"])

@@ -104,12 +104,17 @@ class NodeConfig:
     # than this is an overrun (RobotStatus.loop_overruns), s.
     overrun_s: float = 0.002
     # A real-time policy is for a loop that sleeps between its deadlines: a
-    # node whose threads use more than this share of one core (over
+    # control loop that uses more than this share of one core (over
     # RT_CPU_WINDOW_S) would starve every normal process on it (a backend
-    # polling its port, a peer process it waits for), so it drops back to
-    # the normal policy at `fallback_nice` and says so. The emulator uses
-    # ~0.2 of a core.
+    # polling its port, a peer process it waits for), so the node drops back
+    # to the normal policy at `fallback_nice` and says so. The emulator's
+    # loop uses ~0.2 of a core.
     rt_max_cpu: float = 0.5
+    # The same for all the node's threads together. Higher: answering a flood
+    # of queries is the node doing its job (20 clients asking as fast as
+    # answered, 1300 queries/s, took the node to 0.51 of a core), but all of
+    # its threads near a whole core is one of them spinning.
+    rt_max_process_cpu: float = 0.9
 
 
 class RobotNode:
@@ -147,6 +152,8 @@ class RobotNode:
         # the last stale target since] of its newest applied target.
         self._order: dict[str, list] = {}
         self._render_lock = threading.Lock()
+        # The control loop thread's CPU clock, set when it starts (the real-time guard reads it).
+        self._loop_clock: int | None = None
         self._render_free_at = 0.0
         # Built once: a description query costs the loop's GIL nothing but
         # the serialisation (it was rebuilt per query: bench/results/load.md).
@@ -507,7 +514,7 @@ class RobotNode:
         """Every 1/status_rate_hz s of wall time, once the loop runs."""
         period = 1.0 / self.config.status_rate_hz
         rtf_wall, rtf_t = time.monotonic(), 0.0
-        cpu_wall, cpu0 = rtf_wall, time.process_time()
+        cpu_wall, cpu0, loop_cpu0 = rtf_wall, time.process_time(), None
         while not stop.wait(period):
             if not self._running:
                 continue
@@ -515,20 +522,31 @@ class RobotNode:
             if now > rtf_wall:
                 self._rtf = (t - rtf_t) / (now - rtf_wall)
             rtf_wall, rtf_t = now, t
-            if now - cpu_wall >= RT_CPU_WINDOW_S:
-                cpu = time.process_time()
-                self._check_rt_cpu((cpu - cpu0) / (now - cpu_wall))
-                cpu_wall, cpu0 = now, cpu
+            if loop_cpu0 is None:
+                cpu_wall, cpu0, loop_cpu0 = now, time.process_time(), self._loop_cpu()
+            elif now - cpu_wall >= RT_CPU_WINDOW_S:
+                cpu, loop_cpu = time.process_time(), self._loop_cpu()
+                self._check_rt_cpu((loop_cpu - loop_cpu0) / (now - cpu_wall), (cpu - cpu0) / (now - cpu_wall))
+                cpu_wall, cpu0, loop_cpu0 = now, cpu, loop_cpu
             pub_status.put(self.status())
 
-    def _check_rt_cpu(self, cores: float) -> None:
-        if cores <= self.config.rt_max_cpu or os.sched_getscheduler(0) not in (os.SCHED_FIFO, os.SCHED_RR):
+    def _loop_cpu(self) -> float:
+        """CPU seconds the control loop's thread has used (0 before it runs)."""
+        return time.clock_gettime(self._loop_clock) if self._loop_clock is not None else 0.0
+
+    def _check_rt_cpu(self, loop_cores: float, node_cores: float) -> None:
+        if loop_cores > self.config.rt_max_cpu:
+            what, cores, limit = "the control loop", loop_cores, self.config.rt_max_cpu
+        elif node_cores > self.config.rt_max_process_cpu:
+            what, cores, limit = "the node", node_cores, self.config.rt_max_process_cpu
+        else:
+            return
+        if os.sched_getscheduler(0) not in (os.SCHED_FIFO, os.SCHED_RR):
             return
         got = realtime.drop_realtime(self.config.fallback_nice)
-        self.scheduling = (f"{got} (real-time dropped: the node used {cores:.0%} of a core, more than "
-                           f"{self.config.rt_max_cpu:.0%})")
-        log.warning("the node used %.0f%% of a core at a real-time priority (more than %.0f%%: it would starve "
-                    "the machine's other processes): back to %s", cores * 100, self.config.rt_max_cpu * 100, got)
+        self.scheduling = f"{got} (real-time dropped: {what} used {cores:.0%} of a core, more than {limit:.0%})"
+        log.warning("%s used %.0f%% of a core at a real-time priority (more than %.0f%%: it would starve "
+                    "the machine's other processes): back to %s", what, cores * 100, limit * 100, got)
 
     def _loop(self, pub_state, stop: threading.Event) -> None:
         k = self.keys
@@ -540,6 +558,7 @@ class RobotNode:
                 self.scheduling = f"{realtime.current()} (the loop; the node's other threads one below)"
             except OSError as exc:
                 log.warning("the control loop stays at its threads' priority: %s", exc)
+        self._loop_clock = time.pthread_getcpuclockid(threading.get_ident())
         with self._lock:
             start = self.backend.read()
             self.filter.reset(start.position)
