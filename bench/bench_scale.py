@@ -615,7 +615,7 @@ def plots(data: dict) -> list[str]:
         a1.barh(0, b["generate_wall_s"], left=b["train_wall_s"], color="tab:purple", alpha=0.5, label="before: generate")
         a1.axvline(15, color="k", ls="--", lw=1, label="goal 15 s")
         a1.set_yticks([0, 1], [f"before ({b['iterations']} it)", f"teach --learn ({t['iterations']} it)"])
-        a1.set_xlabel(f"seconds after the end of the take (load {t['load_avg'][0]:.0f}, shared 2 cores)")
+        a1.set_xlabel(f"seconds after the end of the take (load {t['load_avg'][0]:.0f} on 2 cores)")
         a1.set_title(f"Teach to play, K = {te['K']} learned")
         a1.set_ylim(-0.5, 2.2)  # room above the bars for the legend
         a1.legend(fontsize=7, loc="upper right", ncol=2)
@@ -875,12 +875,15 @@ GAPS = """## Issue 28: goals met and not, and why (measured; the 2 cores were sh
   are among test00, test12 and test15, whose learned PBs ended 0.007-0.010 apart (P = 4 for 16
   primitives: the network cannot tell them apart by PB, whatever the search); 8/10 strangers refused
   (baseline 9/10: random_4 passes the error and motion thresholds now that the PB-distance check is
-  gone). K = 32: not trained this round (a 9200-iteration training was stopped at 2500 after 28 min
-  on the shared cores), so only the latency is measured, on a network of the rule's sizes (144 units,
-  P = 5): **CPU p95 144 ms, wall 840 ms at load 13-17, goal ≤ 100 ms wall: not met**; the baseline
-  side by side on the same network: 770 ms CPU, 4690 ms wall (issue 19's run: 666 / 1393). The cost
-  is the 32 × 5 candidates of one pass with 144 units. Wall latency at every K was 5-25× the CPU at
-  these loads; calibration at export grows with it (192 windows at K = 32: 274 s wall at load 13-17).
+  gone). K = 32 (the rnnpb runs' recipe, 9200 iterations, trained again on the quiet machine: the same
+  62/64 on target, test25 frozen, its PB 0.019 from test15's): **96.9 % of 160 variants named (goal
+  95 %: met; baseline side by side 72.5 %)**; four of the five misses are test25's own variants,
+  refused as unknown (a primitive that does not move cannot be recognised by its motion), the fifth
+  a noisy test15 named test25. **Strangers 8/10 refused (goal 90 %: not met**; baseline 7/10): the
+  twitch (as at every K) and random_1. **Latency p95 131 ms wall, 131 ms CPU on the quiet machine
+  (goal ≤ 100 ms: not met)**; the baseline 718 ms. The cost is the 32 × 5 candidates of one pass
+  with 144 units; on the shared machine (load 13-17) the same pass took 840 ms wall. Calibration at
+  export: 17 s quiet (274 s at load 13-17).
 - **Training speed ≥ 5×**: float32 (both implementations in float32, side by side) 8.1× at K = 4,
   6.3× at K = 8 (met), 4.1× at K = 16 and 2.2× at K = 32 (not met); float64 6.1 / 4.9 / 2.7 / 1.6×.
   With more units the per-step gemms dominate both implementations alike. float32 training's
