@@ -16,9 +16,12 @@ from __future__ import annotations
 
 import re
 from importlib.metadata import EntryPoint, distributions
+from typing import TYPE_CHECKING
 
 from palro_svc.errors import BadRequest, PalroError
-from palro_svc.robot.backend import BackendOptions, RobotBackend
+
+if TYPE_CHECKING:  # the backend interface imports numpy and the robot model: not for `palro router`
+    from palro_svc.robot.backend import BackendOptions, RobotBackend
 
 GROUP = "palro.backends"
 
@@ -58,6 +61,8 @@ def check(name: str) -> EntryPoint:
 
 def open_backend(options: BackendOptions) -> RobotBackend:
     """The backend registered as `options.backend`, built from `options`."""
+    from palro_svc.robot.backend import RobotBackend
+
     ep = check(options.backend)
     try:
         factory = ep.load()
