@@ -10,7 +10,7 @@ import typer
 from palro_cli.common import bus_command
 from palro_svc import bus as busmod
 from palro_svc.robot import registry
-from palro_svc.lifecycle import install_stop_signals, setup_logging
+from palro_svc.lifecycle import install_stop_signals, setup_logging, stop_with_parent
 
 
 @bus_command
@@ -121,6 +121,7 @@ def demo(
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, _term)
+    stop_with_parent()
     cfg = demo_svc.DemoConfig(out=Path(out), connect=bus.connect or None, zenoh_config=bus.config_file,
                               robot=bus.robot, iterations=iterations,
                               seconds_per_take=seconds_per_take, gif=not no_gif, voice=voice,
@@ -199,6 +200,7 @@ def up(
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, _term)  # SIGTERM stops the stack as Ctrl-C does
+    stop_with_parent()
     names = [s.strip() for s in services.split(",") if s.strip()]
     # What a stack runs (bus.SERVICES), and the live view beside it.
     known = [busmod.SERVICES[s].cli for s in busmod.stack_services()] + [busmod.SERVICES["viewer"].cli]

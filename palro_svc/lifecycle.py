@@ -80,6 +80,23 @@ def watch_parent(stop: threading.Event) -> threading.Thread | None:
     return thread
 
 
+def stop_with_parent() -> None:
+    """For a command that runs a stack from its main thread (`palro up`,
+    `palro demo`): once the process named in PALRO_PARENT_PID is gone, a
+    SIGINT to this process, so it stops its stack as Ctrl-C does. Without
+    it, a launcher killed mid-run (a test worker, a script's SIGKILL) left
+    the whole demo running on for minutes."""
+    gone = threading.Event()
+    if watch_parent(gone) is None:
+        return
+
+    def _interrupt() -> None:
+        gone.wait()
+        os.kill(os.getpid(), signal.SIGINT)
+
+    threading.Thread(target=_interrupt, name="parent gone", daemon=True).start()
+
+
 def setup_logging(service: str) -> logging.Logger:
     level = os.environ.get("PALRO_LOG", "INFO").upper()
     logging.basicConfig(

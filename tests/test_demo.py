@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from palro_svc.lifecycle import PARENT_ENV
 from tests.conftest import ROOT
 
 
@@ -31,7 +32,9 @@ def started_pids(out: Path) -> list[int]:
 
 
 def demo_env(tmp_path):
-    env = dict(os.environ, PYTHONUNBUFFERED="1", PALRO_DATA=str(tmp_path / "data"))
+    env = dict(os.environ, PYTHONUNBUFFERED="1",
+               # it stops with this worker however the worker ends (a killed suite leaves no demo running)
+               **{PARENT_ENV: str(os.getpid())}, PALRO_DATA=str(tmp_path / "data"))
     for k in ("PALRO_CONNECT", "PALRO_LISTEN", "PALRO_MODE", "PALRO_ZENOH_CONFIG"):
         env.pop(k, None)
     return env

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import pytest
 
+from palro_svc.lifecycle import PARENT_ENV
 from tests.conftest import ROOT
 
 # Source folder -> installed package (pyproject.toml's package-dir).
@@ -42,7 +43,9 @@ def data_files() -> dict[str, list[str]]:
 
 
 def clean_env(tmp: Path) -> dict:
-    env = dict(os.environ, PYTHONUNBUFFERED="1", PALRO_DATA=str(tmp / "data"))
+    env = dict(os.environ, PYTHONUNBUFFERED="1",
+               # it stops with this worker however the worker ends (a killed suite leaves no demo running)
+               **{PARENT_ENV: str(os.getpid())}, PALRO_DATA=str(tmp / "data"))
     for k in ("PALRO_CONNECT", "PALRO_LISTEN", "PALRO_MODE", "PALRO_ZENOH_CONFIG", "PYTHONPATH", "VIRTUAL_ENV"):
         env.pop(k, None)
     return env

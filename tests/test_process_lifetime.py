@@ -204,6 +204,36 @@ def test_demo_killed_leaves_no_orphan(launch, tmp_path):
              0.05, "the demo's stack to stop")
 
 
+@pytest.mark.process
+@pytest.mark.timeout(150)
+def test_up_whose_launcher_is_killed_stops_its_stack(tmp_path):
+    """`palro up` started by a launcher that names itself in PALRO_PARENT_PID
+    (a script, a test worker) stops its stack when that launcher is SIGKILLed,
+    as on Ctrl-C; before, it ran on with every service."""
+    data = tmp_path / "data"
+    log = tmp_path / "up.log"
+    env = dict(os.environ, PALRO_DATA=str(data), PYTHONUNBUFFERED="1")
+    for k in ("PALRO_CONNECT", "PALRO_LISTEN", "PALRO_ZENOH_CONFIG", "PALRO_ROBOT", "PALRO_PARENT_PID"):
+        env.pop(k, None)
+    # The launcher: a shell that starts `palro up` naming itself, then waits.
+    cmd = " ".join(PALRO + ["up", "--port", str(free_port())])
+    with open(log, "wb") as out:
+        shell = subprocess.Popen(["bash", "-c", f"PALRO_PARENT_PID=$$ {cmd} & wait"], env=env, cwd=ROOT, stdout=out,
+                                 stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
+    try:
+        wait_for(lambda: "stack up" in log.read_text(errors="replace") or shell.poll() is not None, 90, 0.1,
+                 "the stack")
+        assert shell.poll() is None, log.read_text(errors="replace")
+        assert len(run_processes(str(data))) >= 6  # `palro up`, the router and its services
+        shell.kill()
+        shell.wait(10)
+        wait_for(lambda: not run_processes(str(data)), GONE_WITHIN_S, 0.05, "the stack to stop")
+        assert "stopping" in log.read_text(errors="replace")  # stopped as Ctrl-C stops it, not ended hard
+    finally:
+        for pid in run_processes(str(data)):
+            os.kill(pid, signal.SIGKILL)
+
+
 @pytest.mark.timeout(60)
 def test_parent_watch_ends_a_service_whose_parent_is_gone(tmp_path):
     """The watch itself: a parent that is not this process's parent (it
