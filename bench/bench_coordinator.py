@@ -1,6 +1,7 @@
 """Q-learning coordinator benchmark (issue 10): trials to 100 % success.
 
     python bench/bench_coordinator.py [--repeats 200] [--no-robot] [--seconds 3]
+    python bench/bench_coordinator.py --only position/continue   # measure one row again, keep the rest
 
 Part 1, no robot (seconds): the dance 3-1-2-3-4 over 4 primitives with
 Table 2 (λ 0.1, γ 0.9, R ±0.1, ε 0.1) and a judge that knows the target.
@@ -69,11 +70,11 @@ def ideal_trials(on_bad: str, rng: np.random.Generator, length: int = 5, n_actio
     return trials
 
 
-def part1(repeats: int) -> dict:
+def part1(repeats: int, designs=DESIGNS) -> dict:
     from palro_svc.coordinator.qlearning import QConfig, learning_curve
 
     out = {}
-    for design, on_bad in DESIGNS:
+    for design, on_bad in designs:
         firsts, curves = [], []
         t0 = time.perf_counter()
         for rep in range(repeats):
@@ -94,7 +95,7 @@ def part1(repeats: int) -> dict:
             "greedy_rate_seed0": curves[0]["greedy_success_rate"],
             "played_rate_seed0": curves[0]["success_rate"],
             "played_rate_mean_last10": float(np.mean([np.mean(c["success_rate"][-10:]) for c in curves])),
-            "seconds": time.perf_counter() - t0,
+            "seconds": time.perf_counter() - t0, "when": time.strftime("%Y-%m-%d"),
         }
         print(f"{design}/{on_bad}: {out[f'{design}/{on_bad}']['median']} (seed 0: {firsts[0]})", flush=True)
     return out
@@ -241,7 +242,8 @@ def table(p1: dict, p2: dict | None, repeats: int) -> str:
     n_states = {"step": 1 + 4 * 4, "position": 5, "last": 5}
     for key, v in p1.items():
         fmt = (lambda x: "never" if x is None else (f"{x:g}" if isinstance(x, float) else str(x)))
-        lines.append(f"| {v['design']} | {v['on_bad']} | {n_states[v['design']]} | {fmt(v['median'])} | "
+        label = v["design"] + (f" ({v['label']})" if v.get("label") else "")
+        lines.append(f"| {label} | {v['on_bad']} | {n_states[v['design']]} | {fmt(v['median'])} | "
                      f"{fmt(v['p90'])} | {fmt(v['max'])} | {fmt(v['seed0'])} | {v['solved']}/{v['repeats']} | "
                      f"{v['ideal_median']:g} ({v['ideal_max']}) | {100 * v['played_rate_mean_last10']:.0f} % | "
                      f"{PAPER} |")
@@ -276,25 +278,38 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=3.0)
     ap.add_argument("--no-robot", action="store_true")
     ap.add_argument("--robot-only", action="store_true", help="keep part 1 from bench/results/coordinator.json")
+    ap.add_argument("--only", action="append", default=[], metavar="DESIGN/ON_BAD",
+                    help="measure only these rows of part 1 again; keep the others and the robot run from "
+                         "bench/results/coordinator.json")
     args = ap.parse_args()
-    if args.robot_only:
+    if args.robot_only or args.only:
         import json
 
-        p1 = json.loads((ROOT / "bench" / "results" / "coordinator.json").read_text())["part1"]
+        before = json.loads((ROOT / "bench" / "results" / "coordinator.json").read_text())
+        p1 = before["part1"]
+        if args.only:
+            new = part1(args.repeats, [tuple(o.split("/")) for o in args.only])
+            for key in new:  # the row of before stays, labelled (issue 28: the default's numbers before and after)
+                if key in p1 and "label" not in p1[key]:
+                    p1[f"{key}/before"] = {**p1[key], "label": "before issue 28"}
+            p1.update(new)
     else:
         p1 = part1(args.repeats)
     from palro_svc import figures
 
     results = ROOT / "bench" / "results"
     results.mkdir(parents=True, exist_ok=True)
-    for design, on_bad in (("step", "continue"), ("step", "restart"), ("last", "continue")):
+    for design, on_bad in (("position", "continue"), ("step", "continue"), ("step", "restart"), ("last", "continue")):
         v = p1[f"{design}/{on_bad}"]
         figures.learning_curve_png(results / f"coordinator_curve_{design}_{on_bad}.png",
                                    [("greedy policy is the dance", v["greedy_rate_seed0"]),
                                     ("trial played right (ε-greedy)", v["played_rate_seed0"])],
                                    f"Figure 5 (a): 3-1-2-3-4, state {design}, on bad {on_bad}, {RUNS} runs, seed 0",
                                    PAPER)
-    p2 = None if args.no_robot else part2(args.seconds)
+    if args.only:
+        p2 = before.get("robot")  # kept as it was measured
+    else:
+        p2 = None if args.no_robot else part2(args.seconds)
     write_results("coordinator", {"part1": p1, "robot": p2}, table(p1, p2, args.repeats))
 
 

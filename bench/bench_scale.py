@@ -1,7 +1,8 @@
 """Scaling bench (issue 19): many primitives, longer behaviours.
 
     python bench/bench_scale.py rnnpb 4 8 16 [32]   # one process per K; results merged into scale.json
-    python bench/bench_scale.py compose             # Q-learning trials for longer behaviours
+    python bench/bench_scale.py compose [REPEATS [P/L ...]] [--design D] [--first-seed N] [--cap N]
+                                                    # Q-learning trials for longer behaviours
     python bench/bench_scale.py robot [--design step|position] [--seconds 1.5]
                                                     # 10 steps over 8 primitives on the emulated robot
     python bench/bench_scale.py recognition K [--model FILE]  # today's recognizer and the baseline, side by side
@@ -22,8 +23,10 @@ the old primitives' fidelity, the new one's and the time are measured.
 Composition part: `learning_curve` (palro_svc/coordinator/qlearning.py, the code `palro compose
 curve` runs) for random behaviours of length 5, 10 and 20 over 4, 8 and 16 primitives: the first
 trial from which the greedy policy of every one of 10 runs is the behaviour (Table 2's settings,
-state design "step", on bad "continue"), over several seeds, beside an ideal learner that uses
-the same per-step good/bad perfectly.
+on bad "continue"; state design "position", the default, and "step", the default of before), over
+several seeds, beside an ideal learner that uses the same per-step good/bad perfectly. Behaviours
+drawn with seeds 100-109 (`--first-seed 100`) are the DEV draw the default was chosen on; seeds
+0-9 are the reported, held-out draw.
 
 Robot part (`run_robot`): the same question through the real bus between real processes, with the
 simulated instructor watching the emulated robot instead of a judge that knows the target.
@@ -413,9 +416,11 @@ def run_speed(ks=(8, 16, 32)) -> None:
 
 
 def run_compose(repeats: int, runs: int = 10, cells: list[tuple[int, int]] | None = None, cap: int = 0,
-                design: str = "step") -> None:
+                design: str = "position", first_seed: int = 0) -> None:
     """cells: the (primitives, length) to run (default all nine); merged into what scale.json has.
-    design: the state design ("step", the coordinator's default; others are stored as P/L/design)."""
+    design: the state design (stored as P/L/design; "step", the default of before, as P/L).
+    first_seed: the behaviours are drawn with seeds first_seed .. first_seed + repeats − 1 (0: the
+    reported draw; 100: the DEV draw the default was chosen on, stored as P/L/design/dev)."""
     from palro_svc.coordinator.qlearning import QConfig, learning_curve
 
     out = dict(json.loads(OUT.read_text()).get("compose", {})) if OUT.exists() else {}
@@ -426,7 +431,7 @@ def run_compose(repeats: int, runs: int = 10, cells: list[tuple[int, int]] | Non
             t0 = time.perf_counter()
             trials = cap or 60 + 40 * P  # generous: the curve must reach every run's greedy success within it
             firsts, ideal = [], []
-            for rep in range(repeats):
+            for rep in range(first_seed, first_seed + repeats):
                 rng = np.random.default_rng([P, L, rep])
                 target = rng.integers(0, P, size=L).tolist()
                 res = learning_curve(target, P, runs=runs, trials=trials, design=design, on_bad="continue",
@@ -434,9 +439,10 @@ def run_compose(repeats: int, runs: int = 10, cells: list[tuple[int, int]] | Non
                 firsts.append(res["first_all_greedy"])
                 ideal.append(max(ideal_trials("continue", rng, L, P) for _ in range(runs)))
             solved = [f for f in firsts if f is not None]
-            key = f"{P}/{L}" if design == "step" else f"{P}/{L}/{design}"
+            key = (f"{P}/{L}" if design == "step" else f"{P}/{L}/{design}") + ("/dev" if first_seed else "")
             out[key] = {
-                "primitives": P, "length": L, "design": design, "repeats": repeats, "runs": runs, "trials_cap": trials,
+                "primitives": P, "length": L, "design": design, "repeats": repeats, "first_seed": first_seed,
+                "runs": runs, "trials_cap": trials,
                 "solved": len(solved), "median": float(np.median(solved)) if solved else None,
                 "p90": float(np.percentile(solved, 90)) if solved else None, "max": max(solved) if solved else None,
                 "ideal_median": float(np.median(ideal)), "ideal_max": int(max(ideal)),
@@ -664,15 +670,21 @@ def plots(data: dict) -> list[str]:
         made.append("scale_rnnpb.png")
     co = data.get("compose", {})
     if co:
-        fig, ax = plt.subplots(figsize=(6, 4))
+        fig, ax = plt.subplots(figsize=(7, 4.5))
+        Ls = (5, 10, 20)
         for P, color in zip((4, 8, 16), ("tab:blue", "tab:green", "tab:red")):
-            Ls = [c["length"] for c in co.values() if c["primitives"] == P and c.get("design", "step") == "step"]
-            ax.plot(Ls, [co[f"{P}/{L}"]["median"] or np.nan for L in Ls], "o-", color=color, label=f"Q-learning, {P} primitives")
-            ax.plot(Ls, [co[f"{P}/{L}"]["ideal_median"] for L in Ls], "x--", color=color, label=f"ideal, {P}")
+            for key, style, what in (("{P}/{L}", "o:", "step (before)"), ("{P}/{L}/position", "o-", "position (default)")):
+                ys = [(co.get(key.format(P=P, L=L)) or {}).get("median") for L in Ls]
+                if any(y is not None for y in ys):
+                    ax.plot(Ls, [np.nan if y is None else y for y in ys], style, color=color, label=f"{what}, {P} primitives")
+            ax.plot(Ls, [co[f"{P}/{L}"]["ideal_median"] if f"{P}/{L}" in co else np.nan for L in Ls], "x--",
+                    color=color, alpha=0.6, label=f"ideal, {P}")
+        ax.set_yscale("log")
+        ax.set_xticks(Ls)
         ax.set_xlabel("behaviour length")
-        ax.set_ylabel("trials (median)")
-        ax.set_title("trials until every run's greedy policy is right", fontsize=10)
-        ax.legend(fontsize=7)
+        ax.set_ylabel("trials (median over 10 seeds, log)")
+        ax.set_title("trials until every run's greedy policy is right (held-out seeds)", fontsize=10)
+        ax.legend(fontsize=7, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.15))
         fig.tight_layout()
         fig.savefig(RESULTS / "scale_compose.png", dpi=110)
         plt.close(fig)
@@ -688,6 +700,57 @@ def plots(data: dict) -> list[str]:
                                    paper_trial=None)
         made.append(r["figure"])
     return made
+
+
+def _render_compose(co: dict) -> list[str]:
+    """The composition table: the default of before (step) and today's (position) side by side on the
+    reported seeds 0-9, then the DEV draw the default was chosen on and the position design before its
+    bad-step fix (the measured cause)."""
+    f = (lambda v: "—" if v is None else f"{v:g}")
+
+    def cols(c: dict | None) -> str:
+        if not c:
+            return "— | — | — | — | —"
+        ratio = "—" if c["median"] is None else f"**{c['median'] / c['ideal_median']:.2f}×**"
+        if c["median"] is not None and c["solved"] < c["repeats"]:
+            ratio += " of the solved only"
+        seeds = f"seeds {c.get('first_seed', 0)}-{c.get('first_seed', 0) + c['repeats'] - 1}"
+        return (f"{f(c['median'])} | {f(c['p90'])} | {f(c['max'])} | {c['solved']}/{c['repeats']} ({seeds}, "
+                f"cap {c['trials_cap']}) | {ratio}")
+
+    L = ["", "## Composition: trials until every run's greedy policy is the behaviour", "",
+         "`learning_curve` of palro_svc/coordinator/qlearning.py (what `palro compose curve` runs), Table 2 "
+         "(λ 0.1, γ 0.9, R ±0.1, ε 0.1), on bad continue; 10 runs per experiment, one random behaviour per seed "
+         "(`bench_scale.py compose`), the median / p90 / max over the seeds of the first trial from which every "
+         "run's greedy policy is the behaviour up to the cap (solved: how many seeds got there); ideal: the "
+         "eliminating learner (never tries an action twice at a position, deduces the last one left), max over "
+         "the 10 runs, median (max) over the seeds; ratio: Q-learning median / ideal median (goal ≤ 1.5×). "
+         "**Before**: state design step, the default until issue 28. **After**: position, today's default (a step "
+         "judged bad has no successor in eq. (6): docs/coordinator.md). The default was chosen on the DEV draw "
+         "(seeds 100-109, second table); the first table's seeds 0-9 were not used to choose.", "",
+         "| primitives | length | ideal median (max) | before (step): median | p90 | max | solved | ratio | "
+         "after (position): median | p90 | max | solved | ratio |",
+         "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for P in (4, 8, 16):
+        for n in (5, 10, 20):
+            b, a = co.get(f"{P}/{n}"), co.get(f"{P}/{n}/position")
+            if not (a or b):
+                continue
+            i = a or b
+            L.append(f"| {P} | {n} | {i['ideal_median']:g} ({i['ideal_max']}) | {cols(b)} | {cols(a)} |")
+    dev = [c for k, c in co.items() if k.endswith("/dev")]
+    before = {k: c for k, c in co.items() if k.endswith("/position-before")}
+    if dev or before:
+        L += ["", "DEV draw and the cause: position with today's rule on the DEV seeds (chosen on these), and "
+              "position as it was before (a bad step bootstrapped from the next position: its Q turns positive "
+              "once the rest of the behaviour has value; on seeds 0-4, where the cause was measured, and on DEV).", "",
+              "| primitives | length | state design | ideal median (max) | median | p90 | max | solved | ratio |",
+              "|---|---|---|---|---|---|---|---|---|"]
+        for c in sorted(dev + list(before.values()),
+                        key=lambda c: (c["design"], c.get("first_seed", 0), c["primitives"], c["length"])):
+            label = "position, before the fix" if c["design"] == "position-before" else c["design"]
+            L.append(f"| {c['primitives']} | {c['length']} | {label} | {c['ideal_median']:g} ({c['ideal_max']}) | {cols(c)} |")
+    return L
 
 
 def _runs(o: dict | None) -> str:
@@ -796,18 +859,7 @@ def render(data: dict) -> str:
                 L.append(f"\n- base K={k}: off target after adding: {'; '.join(a['misses']) or 'none'}")
     co = data.get("compose", {})
     if co:
-        c0 = next(iter(co.values()))
-        L += ["", "## Composition: trials until every run's greedy policy is the behaviour", "",
-              f"`learning_curve` of palro_svc/coordinator/qlearning.py (what `palro compose curve` runs), Table 2 "
-              f"(λ 0.1, γ 0.9, R ±0.1, ε 0.1), state design step, on bad continue; {c0['runs']} runs per experiment, "
-              "random behaviours (one seed each) per cell (the solved column: how many, and the trial cap); ideal: the "
-              "eliminating learner (never tries an action twice at a position, deduces the last one left).", "",
-              "| primitives | length | state design | Q-learning median | p90 | max | solved | ideal median | ideal max |",
-              "|---|---|---|---|---|---|---|---|---|"]
-        for c in sorted(co.values(), key=lambda c: (c.get("design", "step") != "step", c["primitives"], c["length"])):
-            f = (lambda v: "—" if v is None else f"{v:g}")
-            L.append(f"| {c['primitives']} | {c['length']} | {c.get('design', 'step')} | {f(c['median'])} | {f(c['p90'])} | {f(c['max'])} | "
-                     f"{c['solved']}/{c['repeats']} (cap {c['trials_cap']}) | {c['ideal_median']:g} | {c['ideal_max']} |")
+        L += _render_compose(co)
     rb = data.get("robot", {})
     if rb:
         r0 = next(iter(rb.values()))
@@ -888,7 +940,20 @@ GAPS = """## Issue 28: goals met and not, and why (measured; the 2 cores were sh
   6.3× at K = 8 (met), 4.1× at K = 16 and 2.2× at K = 32 (not met); float64 6.1 / 4.9 / 2.7 / 1.6×.
   With more units the per-step gemms dominate both implementations alike. float32 training's
   fidelity was not measured (no full training fitted this round), so the default stays float64.
-- **Fidelity outside the suite** (priority 4) and **composition**: not worked on this round.
+- **Fidelity outside the suite** (priority 4): not worked on this round.
+- **Composition: met.** The default state design is now "position" (before: "step"); a step judged
+  bad has no successor in eq. (6) there. Held-out seeds 0-9 (DEV seeds 100-109 chose it), median
+  trials until every run's greedy policy is the behaviour against the ideal learner: 1.33× at 4
+  primitives (4 against 3, every length), 1.14-1.29× at 8 (8-9 against 7), 1.13-1.17× at 16 (17-17.5
+  against 15), 10/10 solved in every cell; "step" had 3.3-6.1×. Measured cause of the old
+  "position" failures at 16 × 20 (2 of 5 seeds): with γ = 0.9 a bad step's target −0.1 + 0.9·max Q
+  (next) turns positive once the next position is worth > 0.111; in each stuck run one position's
+  wrong try at trial 15-18 (max Q(next) 0.117-0.120) got Q +0.0005…+0.0008, above the untried right
+  primitive's 0, and was reinforced for the rest of the run (Q 0.27-0.57 at trial 300 against the
+  right one's 0-0.12). The dance 3-1-2-3-4 (200 seeds × 10 runs × 60 trials): 4 trials (p90 4) with
+  the new default, 10 (p90 12) with "step"; the paper: 12 (bench/results/coordinator.md). The robot
+  rows above were run before the change (at 8 primitives the old and new rule gave the same
+  medians at 8 × 20: 9 (old, seeds 0-4) and 9 (new, seeds 0-9); on DEV 8.5 and 8.5).
 
 ## Issue 19: goals not met, and why (measured then; the recognition and speed items are superseded above)
 
@@ -987,8 +1052,10 @@ def main(argv: list[str]) -> None:
     elif what == "compose":  # compose [REPEATS [P/L ... [--cap N]]]
         cap = int(argv[argv.index("--cap") + 1]) if "--cap" in argv else 0
         cells = [tuple(int(v) for v in a.split("/")) for a in argv[2:] if "/" in a]
-        design = argv[argv.index("--design") + 1] if "--design" in argv else "step"
-        run_compose(repeats=int(argv[1]) if len(argv) > 1 else 10, cells=cells or None, cap=cap, design=design)
+        design = argv[argv.index("--design") + 1] if "--design" in argv else "position"
+        first = int(argv[argv.index("--first-seed") + 1]) if "--first-seed" in argv else 0
+        run_compose(repeats=int(argv[1]) if len(argv) > 1 and argv[1].isdigit() else 10, cells=cells or None,
+                    cap=cap, design=design, first_seed=first)
     data = json.loads(OUT.read_text()) if OUT.exists() else {}
     (RESULTS / "scale.md").write_text(render(data))
     print((RESULTS / "scale.md").read_text())

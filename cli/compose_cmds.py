@@ -22,8 +22,9 @@ from palro_svc.errors import BadRequest
 compose_app = typer.Typer(help="Learn, play and inspect complex behaviours composed of primitives (Q-learning).",
                           no_args_is_help=True)
 
-StateOpt = Annotated[str, typer.Option("--state", help="state design: step (position + last primitive), last "
-                                       "(the paper's literal reading) or position")]
+StateOpt = Annotated[str, typer.Option("--state", help="state design: position (the default: the position "
+                                       "alone), step (position + last primitive) or last (the paper's literal "
+                                       "reading)")]
 OnBadOpt = Annotated[str, typer.Option("--on-bad", help="after a bad step: continue the trial or restart")]
 
 
@@ -258,7 +259,7 @@ def curve(
     primitives: Annotated[int, typer.Option(help="number of primitives (actions)")] = 4,
     runs: Annotated[int, typer.Option(help="independent runs averaged (the paper: 10)")] = 10,
     trials: Annotated[int, typer.Option(help="trials per run")] = 40,
-    state: StateOpt = "step",
+    state: StateOpt = "position",
     on_bad: OnBadOpt = "continue",
     alpha: Annotated[float, typer.Option(help="λ (Table 2)")] = 0.1,
     gamma: Annotated[float, typer.Option(help="γ (Table 2)")] = 0.9,

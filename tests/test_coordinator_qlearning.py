@@ -9,6 +9,7 @@ from palro_svc.coordinator.qlearning import (
     QConfig,
     QTable,
     StateDesign,
+    TrialStepper,
     learning_curve,
     parse_target,
     q_update,
@@ -85,6 +86,30 @@ def test_the_position_design_is_as_fast_as_the_rewards_allow():
     res = learning_curve(DANCE, 4, runs=10, trials=10, design="position", on_bad="continue",
                          cfg=QConfig(seed=0, epsilon=0.0))
     assert res["first_all_greedy"] <= 4
+
+
+def test_a_bad_step_in_the_position_design_has_no_successor():
+    # The next position is the same state after a right and a wrong primitive: bootstrapped
+    # from it, a bad step's target −0.1 + 0.9·max Q(s') turns positive once max Q(s') > 0.111.
+    pos, step = StateDesign("position", 5, ["1", "2", "3", "4"]), StateDesign("step", 5, ["1", "2", "3", "4"])
+    assert pos.next_state(1, 0, good=False) is None and pos.next_state(1, 0, good=True) == 2
+    assert step.next_state(1, 0, good=False) == step.next_state(1, 0) == step.state(2, 0)  # a state of its own
+    table = QTable.zeros(pos.states, pos.actions)
+    table.q[2] = [0.5, 0.0, 0.0, 0.0]  # the rest of the behaviour has value
+    stepper = TrialStepper(table, pos, QConfig(epsilon=0.0), "continue", played=[0], rewards=[0.1])
+    s = stepper.choose(np.random.default_rng(0))
+    stepper.judged(s, False)
+    assert table.q[1, s.action] == pytest.approx(-0.01)  # below the untried primitives' 0
+
+
+def test_the_default_learns_16_primitives_x_20_steps_within_1_5x_the_ideal_learner():
+    # Seed 2028 was in neither the DEV draw the default was chosen on (100-109) nor the
+    # reported one (0-9). The ideal eliminating learner needs at most A − 1 = 15 trials here
+    # (10-run max: 15 on every seed drawn); "step", the default of before, needs ~90.
+    target = np.random.default_rng([16, 20, 2028]).integers(0, 16, size=20).tolist()
+    res = learning_curve(target, 16, runs=10, trials=40, cfg=QConfig(seed=2028))
+    assert res["state_design"] == "position"
+    assert res["first_all_greedy"] is not None and res["first_all_greedy"] <= 1.5 * 15
 
 
 def test_a_trial_with_restart_stops_at_the_first_bad_step():

@@ -174,7 +174,7 @@ def test_rewards_go_to_their_step_only_and_are_saved_before_the_ack(composed):
         try:
             info = c.learn(coordinator_pb2.LearnRequest(task="manual", length=2, trials=2, model_id=composed.model,
                                                         seed=1, reward_timeout_s=30))
-            assert info.states == ["start", f"step 2 after {PRIMS[0]}", f"step 2 after {PRIMS[1]}"]
+            assert info.states == ["step 1", "step 2"]  # the default state design: position
             with pytest.raises(Busy):
                 c.learn(coordinator_pb2.LearnRequest(task="other", length=2))
             path = table_file(composed, "manual", composed.model)
@@ -380,4 +380,4 @@ def test_compose_curve_prints_figure_5a_as_json(composed, tmp_path):
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout)
     assert len(res["success_rate"]) == 30 and res["first_all_greedy"] <= 20
-    assert (tmp_path / "curve_step_continue.png").exists()
+    assert (tmp_path / "curve_position_continue.png").exists()  # the default state design

@@ -17,8 +17,9 @@ States (`StateDesign`): the paper defines the states as the PB vectors, i.e.
 the state is the primitive played last, plus a start state ("last"). A
 sequence that plays one primitive twice with different successors (the dance
 3-1-2-3-4: after 3 comes 1, then 4) cannot be learned by that state: "step"
-adds the position in the sequence to it, and "position" keeps the position
-alone (see docs/coordinator.md).
+adds the position in the sequence to it, and "position" (the default) keeps
+the position alone, so that every position learns from every trial (see
+docs/coordinator.md for the measurements behind the default).
 """
 
 from __future__ import annotations
@@ -32,6 +33,9 @@ import numpy as np
 from palro_svc.errors import BadRequest
 
 STATE_DESIGNS = ("step", "last", "position")
+DEFAULT_STATE_DESIGN = "position"
+"""Within 1.5x of an ideal eliminating learner's trials at 4-16 primitives x
+length 5-20; "step" needed 3-6x (bench/results/scale.md)."""
 ON_BAD = ("continue", "restart")
 
 
@@ -107,7 +111,9 @@ class StateDesign:
     - "last":     start, then one state per primitive: the one played last.
     - "step":     start, then (position k, primitive played at k−1) for
                   k = 1..L−1: 1 + (L−1)·A states.
-    - "position": the position k alone, k = 0..L−1.
+    - "position": the position k alone, k = 0..L−1. The next position is
+                  the same state whatever was played, so a step judged bad
+                  has no successor (`next_state`).
     """
 
     def __init__(self, design: str, length: int, actions: Sequence[str]):
@@ -139,9 +145,19 @@ class StateDesign:
             return position
         return 1 + (position - 1) * len(self.actions) + last
 
-    def next_state(self, position: int, action: int) -> int | None:
-        """The state after playing `action` at `position`; None at the end."""
-        if position + 1 >= self.length:
+    def next_state(self, position: int, action: int, good: bool = True) -> int | None:
+        """The state after playing `action` at `position`, judged `good`; None
+        at the end, and in "position" after a bad step. In "step" and "last"
+        a wrong primitive leads to a state of its own (the PB played, off the
+        behaviour), whose Q it earned; in "position" it would lead to the
+        very state the right one leads to, and eq. (6) would credit the wrong
+        primitive with γ·max Q of the behaviour's rest: with γ = 0.9 that
+        outweighs R = −0.1 once max Q(s') > 0.111, the "bad" step's Q turns
+        positive, rises above the untried primitives' 0 and is played again
+        and again (measured at 16 primitives × 20 steps: runs stuck on a wrong
+        primitive for hundreds of trials). So a bad step is terminal for its
+        update, as it is when it ends the trial (on-bad restart)."""
+        if position + 1 >= self.length or (self.design == "position" and not good):
             return None
         return self.state(position + 1, action)
 
@@ -259,7 +275,7 @@ class TrialStepper:
         r = 0.0
         if good is not None:
             r = self.cfg.reward_good if good else self.cfg.reward_bad
-            s_next = None if ends else self.design.next_state(step.position, step.action)
+            s_next = None if ends else self.design.next_state(step.position, step.action, good)
             q_update(self.table.q, step.state, step.action, r, s_next, self.cfg.alpha, self.cfg.gamma)
             self.table.updates += 1
         self.played.append(step.action)
@@ -299,7 +315,7 @@ def run_trial(table: QTable, design: StateDesign, cfg: QConfig, on_bad: str,
 
 
 def learning_curve(target: Sequence[int], n_actions: int, *, runs: int = 10, trials: int = 40,
-                   design: str = "step", on_bad: str = "continue",
+                   design: str = DEFAULT_STATE_DESIGN, on_bad: str = "continue",
                    cfg: QConfig | None = None) -> dict:
     """Figure 5 (a) with a judge that knows the target: per trial, the
     success rate over `runs` independent runs, of the sequence played

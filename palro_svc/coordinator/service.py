@@ -35,7 +35,7 @@ import numpy as np
 
 from palro.v1 import common_pb2, coordinator_pb2, generator_pb2, trainer_pb2
 from palro_svc import bus, realtime
-from palro_svc.coordinator.qlearning import QTable, StateDesign, TrialStepper, greedy_sequence
+from palro_svc.coordinator.qlearning import DEFAULT_STATE_DESIGN, QTable, StateDesign, TrialStepper, greedy_sequence
 from palro_svc.coordinator.table_store import TableStore, TaskParams, TaskRecord, check_task_name
 from palro_svc.errors import BadRequest, Busy, BusError, Conflict, PalroError
 from palro_svc.paths import data_dir
@@ -261,7 +261,7 @@ class CoordinatorService:
         else:
             if not req.length:
                 raise BadRequest(f"task {task!r} is new: give its --length")
-            p = TaskParams(length=req.length, state_design=req.state_design or "step")
+            p = TaskParams(length=req.length, state_design=req.state_design or DEFAULT_STATE_DESIGN)
             design = StateDesign(p.state_design, p.length, names)
             rec = TaskRecord(task, info.model_id, p, QTable.zeros(design.states, names),
                              [list(x.pb) for x in info.primitives], {k: 0 for k in COUNTERS})

@@ -26,7 +26,7 @@ import re
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from palro_svc.coordinator.qlearning import ON_BAD, STATE_DESIGNS, QConfig, QTable
+from palro_svc.coordinator.qlearning import DEFAULT_STATE_DESIGN, ON_BAD, STATE_DESIGNS, QConfig, QTable
 from palro_svc.errors import BadRequest, Busy, NotFound, PalroError
 from palro_svc.store_io import atomic_write_text, fsync_dir
 
@@ -47,7 +47,7 @@ def check_task_name(name: str) -> str:
 @dataclass
 class TaskParams:
     length: int
-    state_design: str = "step"
+    state_design: str = DEFAULT_STATE_DESIGN
     on_bad: str = "continue"
     q: QConfig = field(default_factory=QConfig)
     reward_timeout_s: float = 30.0

@@ -79,7 +79,7 @@ def run_stage(run: DemoRun, cfg: ComposeStageConfig | None = None) -> dict:
     takes, primitive_names = [p.take for p in prims], [p.name for p in prims]
     t0 = time.monotonic()
     facts: dict = {}
-    curve = learning_curve(TARGET, 4, runs=10, trials=40, design="step", on_bad="continue", cfg=QConfig(seed=0))
+    curve = learning_curve(TARGET, 4, runs=10, trials=40, design=cfg.state_design, on_bad="continue", cfg=QConfig(seed=0))
     figures.learning_curve_png(out / "fig5a_curve.png",
                                [("greedy policy is the dance", curve["greedy_success_rate"]),
                                 ("trial played right (ε-greedy)", curve["success_rate"])],
