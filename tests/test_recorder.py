@@ -50,17 +50,29 @@ def live(tmp_path_factory):
         s.close()
 
 
-@pytest.fixture(scope="module")
-def recorded(live):
-    """Every shipped choreography recorded through `palro teach record`."""
-    assert len(CHOREOS) == 7, CHOREOS
+def _record(live, paths) -> dict:
     out = {}
-    for path in CHOREOS:
+    for path in paths:
         r = live.run("teach", "record", path.stem, "--choreo", str(path), "--tag", "shipped", timeout=60)
         assert r.returncode == 0, r.stderr + r.stdout
         assert f"saved {path.stem}" in r.stdout
         out[path.stem] = path
     return out
+
+
+@pytest.fixture(scope="module")
+def recorded_two(live):
+    """The first two shipped choreographies recorded through `palro teach record`:
+    what the catalogue and export tests need (each take is played in real time,
+    ~7 s; all seven are for the slow test below)."""
+    assert len(CHOREOS) == 7, CHOREOS
+    return _record(live, CHOREOS[:2])
+
+
+@pytest.fixture(scope="module")
+def recorded(live, recorded_two):
+    """Every shipped choreography recorded through `palro teach record`."""
+    return {**recorded_two, **_record(live, CHOREOS[2:])}
 
 
 @pytest.mark.timeout(170)
@@ -102,14 +114,14 @@ np.savez(sys.argv[2], **{n: d.positions for n, d in takes.items()},
 
 
 @pytest.mark.timeout(120)
-def test_a_separate_process_gets_every_take_with_the_numbers_of_its_csv_export(live, recorded, tmp_path):
+def test_a_separate_process_gets_every_take_with_the_numbers_of_its_csv_export(live, recorded_two, tmp_path):
     out = tmp_path / "got.npz"
     r = subprocess.run([sys.executable, "-c", GETTER, live.endpoint, str(out)], env=live.env, cwd=ROOT,
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     got = np.load(out)
-    assert set(recorded) <= set(got.files)
-    for name in recorded:
+    assert set(recorded_two) <= set(got.files)
+    for name in recorded_two:
         csv = tmp_path / f"{name}.csv"
         r = live.run("takes", "export", name, "-o", str(csv))
         assert r.returncode == 0, r.stderr
@@ -122,14 +134,14 @@ def test_a_separate_process_gets_every_take_with_the_numbers_of_its_csv_export(l
 
 
 @pytest.mark.timeout(120)
-def test_catalogue_from_other_processes_list_show_rename_delete_plot(live, recorded, tmp_path):
+def test_catalogue_from_other_processes_list_show_rename_delete_plot(live, recorded_two, tmp_path):
     r = live.run("takes", "list", "--json")
     assert r.returncode == 0, r.stderr
     listed = {json.loads(line)["name"]: json.loads(line) for line in r.stdout.splitlines()}
-    assert set(recorded) <= set(listed) and listed[next(iter(recorded))]["samples"] > 500
+    assert set(recorded_two) <= set(listed) and listed[next(iter(recorded_two))]["samples"] > 500
     r = live.run("takes", "list")
     assert r.returncode == 0 and "exp1_a" in r.stdout
-    first = next(iter(recorded))
+    first = next(iter(recorded_two))
     r = live.run("takes", "show", first)
     assert r.returncode == 0 and "keyframes" in r.stdout and "l_shoulder_pitch" in r.stdout
     png = tmp_path / "fig4.png"
@@ -137,7 +149,7 @@ def test_catalogue_from_other_processes_list_show_rename_delete_plot(live, recor
     assert r.returncode == 0 and png.read_bytes()[:4] == b"\x89PNG", r.stderr
 
     # A taken name is refused and changes nothing; then rename, rename back, delete a copy.
-    second = list(recorded)[1]
+    second = list(recorded_two)[1]
     r = live.run("takes", "mv", first, second)
     assert r.returncode == 1 and "exists" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     r = live.run("takes", "mv", first, "renamed-1")
@@ -163,14 +175,14 @@ def test_catalogue_from_other_processes_list_show_rename_delete_plot(live, recor
 
 
 @pytest.mark.timeout(90)
-def test_bad_names_duplicates_and_bad_csv_are_refused_and_leave_nothing(live, recorded, tmp_path):
+def test_bad_names_duplicates_and_bad_csv_are_refused_and_leave_nothing(live, recorded_two, tmp_path):
     before = sorted(p.name for p in store_dir(live).iterdir())
-    first = next(iter(recorded))
+    first = next(iter(recorded_two))
     for bad in ["../x", "a b", "", ".x"]:
-        r = live.run("teach", "record", bad, "--choreo", str(recorded[first]))
+        r = live.run("teach", "record", bad, "--choreo", str(recorded_two[first]))
         assert r.returncode == 1 and "invalid take name" in r.stderr, (bad, r.stderr)
         assert "Traceback" not in r.stderr
-    r = live.run("teach", "record", first, "--choreo", str(recorded[first]))
+    r = live.run("teach", "record", first, "--choreo", str(recorded_two[first]))
     assert r.returncode == 1 and "exists" in r.stderr, r.stderr
     lines = ["time," + ",".join(JOINT_NAMES)] + [",".join([str(i)] + ["0.1"] * 20) for i in range(5)]
     lines[3] = lines[3].replace("0.1", "x", 1)
