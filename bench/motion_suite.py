@@ -11,6 +11,9 @@ start from the same pose and differ only later.
 Honesty (never report on what was tuned on): `DEV` is the part the recipe was tuned on;
 `TEST6` and `TEST10` are disjoint from it and are what bench/ reports.
 
+`held_out` (issue 28) is a family the generated draws never produce (fast, small, flicks, arm
+circles, mixed frequencies, fast punches), in two draws of its own: OOS-DEV to tune, OOS-TEST to report.
+
 Run `python bench/motion_suite.py OUTDIR` to write every gesture, variant and unknown as a
 take CSV (time + joint columns, radians) that `palro takes import` reads.
 """
@@ -433,3 +436,134 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     raise SystemExit(main())
+
+
+# -- a held-out family (issue 28): motions `generated` never draws, for tuning and reporting off the suite --
+# `generated`'s families are one joint at 0.5-1.3 Hz, an arm raised with a joint waving at 0.6-1.2 Hz,
+# two joints at one frequency 0.4-0.9 Hz, reaches, leg sways and bounces. These are what it leaves out:
+# fast (2-2.5 Hz, 4-5 network steps a period), small (8-15 % of the room), one-joint flicks (out in
+# 0.15-0.25 s and back, then a rest), whole-arm circles (shoulder pitch and roll in quadrature), mixed
+# frequencies (a slow joint with a fast one), fast punches (1.5-2 Hz, two arms in anti-phase).
+OOS_FAMILIES = ("fast", "small", "flick", "circle", "mixed", "punch")
+_OOS_SEED = {"oosdev": 3000, "oostest": 4000}  # OOS-DEV chooses, OOS-TEST reports: two draws, kept apart
+VEL_USE = 0.8  # held-out gestures stay within this fraction of each joint's velocity limit
+
+
+def _oos_centre(j: str) -> float:
+    """Offset from home of the pose a held-out joint moves around: halfway to the middle of its range
+    (the elbows' home, 0.35 of 0-2.2 rad, leaves no room to move down; the head's home is the middle)."""
+    return 0.5 * ((LOWER[J[j]] + UPPER[J[j]]) / 2 - HOME_POSE[J[j]])
+
+
+def _oos_amp(j: str, lo: float, hi: float, rng: np.random.Generator, f_hz: float = 0.0) -> float:
+    """An amplitude of lo..hi of joint j's range, within VEL_USE of its velocity limit at f_hz."""
+    a = rng.uniform(lo, hi) * (UPPER[J[j]] - LOWER[J[j]])
+    return min(a, VEL_USE * _MODEL.joints[J[j]].max_velocity / (2 * np.pi * f_hz)) if f_hz > 0 else a
+
+
+def _oos_gesture(rng: np.random.Generator, family: str) -> tuple[str, tuple[float, Callable]]:
+    """(description, (duration s, f(t) -> {joint: offset})) of one held-out gesture of a family.
+    A joint first eases to its centre (_oos_centre) and moves around it."""
+    dur = float(rng.choice([5.0, 6.0, 7.0]))
+
+    def around(j, t, ramp=0.5):
+        return _oos_centre(j) * _window(t, 0.0, dur, ramp)
+
+    if family == "fast":  # a head shake, a nod, an elbow or a shoulder fluttering at 2-2.5 Hz
+        j = str(rng.choice(("head_pan", "head_tilt", "l_elbow", "r_elbow", "l_shoulder_roll", "r_shoulder_roll")))
+        f = rng.uniform(2.0, 2.5)
+        a = _oos_amp(j, 0.08, 0.15, rng, f)
+        return f"{j} {f:.2f} Hz (fast)", (dur, lambda t: {j: around(j, t) + a * _window(t, 0.5, dur - 0.5, 0.5) * _sin(t, f)})
+    if family == "small":  # one or two joints, 2.5-4 % of the range (the suite's move 10-30 %)
+        js = [str(x) for x in rng.choice(UPPER_BODY, int(rng.integers(1, 3)), replace=False)]
+        spec = [(j, _oos_amp(j, 0.025, 0.04, rng), rng.uniform(0.5, 1.5), rng.uniform(0, 2 * np.pi)) for j in js]
+        return "small " + "+".join(f"{j} {f:.2f} Hz" for j, _, f, _ in spec), (dur, lambda t: {
+            j: a * _window(t, 0.3, dur - 0.3) * _sin(t, f, ph) for j, a, f, ph in spec})
+    if family == "flick":  # one joint out in 0.15-0.25 s and straight back, then a rest, again and again
+        j = str(rng.choice(UPPER_BODY))
+        rise, every = rng.uniform(0.15, 0.25), rng.uniform(1.0, 1.5)
+        a = float(rng.choice([-1, 1])) * min(rng.uniform(0.15, 0.25) * (UPPER[J[j]] - LOWER[J[j]]),
+                                             VEL_USE * _MODEL.joints[J[j]].max_velocity * rise / 1.5)
+
+        def flick(t):  # smoothstep's steepest slope is 1.5 / rise
+            t = np.asarray(t, float)
+            ph = np.mod(t - 0.8, every)
+            return {j: around(j, t) + a * (t >= 0.8) * (t < dur - 0.8) * _ease(ph, 0.0, rise) * (1 - _ease(ph, rise, 2 * rise))}
+        return f"{j} flick every {every:.2f} s", (dur, flick)
+    if family == "circle":  # the whole arm: shoulder pitch and roll in quadrature, the elbow a little bent
+        side = str(rng.choice(["l", "r"]))
+        sp, sr, el = _ARMS[side]
+        f, ap, ar = rng.uniform(0.5, 1.0), rng.uniform(0.6, 0.9), rng.uniform(0.3, 0.45)
+
+        def circle(t):
+            w = _window(t, 0.0, dur, 1.0)
+            return {sp: w * (-1.2 + ap * _sin(t, f)), sr: w * (0.55 + ar * _sin(t, f, np.pi / 2)), el: 0.3 * w}
+        return f"{side} arm circle {f:.2f} Hz", (dur, circle)
+    if family == "mixed":  # a slow joint and a fast one together
+        j1, j2 = (str(x) for x in rng.choice(UPPER_BODY, 2, replace=False))
+        f1, f2 = rng.uniform(0.3, 0.6), rng.uniform(1.5, 2.0)
+        a1, a2 = _oos_amp(j1, 0.1, 0.2, rng), _oos_amp(j2, 0.06, 0.12, rng, f2)
+        return f"{j1} {f1:.2f} Hz + {j2} {f2:.2f} Hz", (dur, lambda t: {
+            j1: around(j1, t, 1.0) + a1 * _window(t, 0.0, dur, 1.0) * _sin(t, f1),
+            j2: around(j2, t) + a2 * _window(t, 0.5, dur - 0.5, 0.6) * _sin(t, f2)})
+    if family == "punch":  # punches at 1.5-2 Hz (the suite's are 1 Hz): both arms in turn, or one arm
+        f, arms = rng.uniform(1.5, 2.0), str(rng.choice(["lr", "l", "r"]))
+        reach, guard_h = min(rng.uniform(0.45, 0.65), VEL_USE * 6.0 / (np.pi * f)), rng.uniform(0.5, 0.9)
+        first = float(rng.choice([0.0, np.pi]))
+
+        def punch(t):  # peak speed of a punching joint: π f reach
+            w = _window(t, 0.0, dur, 0.8)
+            guard = _ease(t, 0.0, 0.8) * (1 - _ease(t, dur - 0.8, dur))
+            d = {}
+            for side, sign in (("l", 1.0), ("r", -1.0)):
+                p_ = (1 + sign * _sin(t, f, first)) / 2 * w if side in arms else 0.0
+                d[f"{side}_shoulder_pitch"] = -guard * (guard_h + reach * p_)
+                d[f"{side}_elbow"] = guard * (1.2 - reach * p_)
+            return d
+        return f"punches {'both arms' if arms == 'lr' else arms + ' arm'} {f:.2f} Hz", (dur, punch)
+    raise KeyError(f"no held-out family {family!r}; known: {', '.join(OOS_FAMILIES)}")
+
+
+def too_fast(x: np.ndarray, rate_hz: float = RATE_HZ, use: float = VEL_USE) -> list[str]:
+    """Joints of x (T, 20) rad whose speed exceeds `use` of the joint's velocity limit."""
+    v = np.abs(np.diff(x, axis=0)).max(0) * rate_hz
+    return [n for j, n in enumerate(NAMES) if v[j] > use * _MODEL.joints[j].max_velocity + 1e-9]
+
+
+_OOS_CACHE: dict[str, list[tuple[str, str, tuple[float, Callable]]]] = {}
+
+
+def held_out(split: str, k: int, min_dist: float = 0.4) -> dict[str, tuple[float, Callable]]:
+    """The first k held-out gestures of "oosdev" or "oostest" (OOS_FAMILIES in turn, the split's own
+    random stream; within 80 % of each joint's range and VEL_USE of its velocity limit, `min_dist`
+    from those before it; OOS-TEST is also kept from the first 12 of OOS-DEV)."""
+    if split not in _OOS_SEED:
+        raise KeyError(f"no held-out split {split!r}; known: {', '.join(_OOS_SEED)}")
+    others = [_sample(s, 1.0 / STEP_S)[1] for s in held_out("oosdev", 12).values()] if split == "oostest" else []
+    got = _OOS_CACHE.setdefault(split, [])
+    rng = _OOS_CACHE.setdefault(split + "_rng", [np.random.default_rng(_OOS_SEED[split])])[0]
+    tries = 0
+    while len(got) < k:
+        fam = OOS_FAMILIES[len(got) % len(OOS_FAMILIES)]
+        desc, spec = _oos_gesture(rng, fam)
+        tries += 1
+        if tries > 100 * (k + 1):
+            raise RuntimeError(f"could not draw {k} distinct {split} gestures")
+        x100 = _sample(spec, RATE_HZ)[1]
+        if check_limits(x100) or too_fast(x100) or not _distinct(
+                _sample(spec, 1.0 / STEP_S)[1], others + [_sample(s, 1.0 / STEP_S)[1] for _, _, s in got], min_dist):
+            continue
+        got.append((f"{split}{len(got):02d}_{fam}", desc, spec))
+    return {name: spec for name, _, spec in got[:k]}
+
+
+def describe_held_out(split: str, k: int) -> dict[str, str]:
+    held_out(split, k)
+    return {name: desc for name, desc, _ in _OOS_CACHE[split][:k]}
+
+
+def held_out_steps(name: str) -> np.ndarray:
+    """(T, 20) radians at the network's step of a held-out gesture ("oosdev03_flick")."""
+    split = "oosdev" if name.startswith("oosdev") else "oostest"
+    k = int(name.split("_")[0][len(split):]) + 1
+    return _sample(held_out(split, k)[name], 1.0 / STEP_S)[1]

@@ -170,7 +170,9 @@ def test_the_teacher_ratio_holds_its_floor_then_anneals_to_the_closed_loop():
 @pytest.mark.timeout(60)
 def test_closed_loop_selection_keeps_its_best_and_resumes_exactly():
     x = [ms.to_scaled(ms.at_steps(n)) for n in ("nod_yes", "bow")]
-    cfg = config_from_preset("exp1", max_iters=24, gru_ramp_frac=0.25, gru_r_floor=0.0, gru_select_every=4)
+    # the finishing check off: its chunks are tested in tests/test_rnnpb_finish.py
+    cfg = config_from_preset("exp1", max_iters=24, gru_ramp_frac=0.25, gru_r_floor=0.0, gru_select_every=4,
+                             gru_finish_iters=0.0)
     a = Trainer(cfg, x)
     a.run(max_iters=10)
     sd = a.state_dict()

@@ -113,7 +113,9 @@ def test_eight_primitives_train_and_are_told_apart_in_ci_time():
     (~100 s wall at load 12, ~14 s CPU)."""
     names = list(ms.generated("dev", 8))
     raw = [ms.at_steps(n) for n in names]
-    cfg = config_from_preset("exp1", primitives=8, max_iters=500)
+    # 500 iterations leave primitives off target: the finishing check would add its whole budget (it is
+    # tested in tests/test_rnnpb_finish.py); this test bounds the loop at this K
+    cfg = config_from_preset("exp1", primitives=8, max_iters=500, gru_finish_iters=0.0)
     assert cfg.gru_hidden == sized_for(8)["gru_hidden"]
     t0, c0 = time.perf_counter(), time.process_time()
     tr = Trainer(cfg, [ms.to_scaled(x) for x in raw], names)

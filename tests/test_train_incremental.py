@@ -148,7 +148,9 @@ def test_palro_train_from_a_model_adds_the_new_takes_over_the_bus(stack):
         m = fetch_model(s, "latest")
     assert m.model_id != first
     assert [p.name for p in m.info.primitives] == takes[:2] + ["bounce"]
-    assert [p.take for p in m.info.primitives] == takes and m.info.iterations == 150
+    # 150 asked; the finishing check may add up to half of it while a primitive is off target, and the
+    # model says how many it really ran (docs/rnnpb.md "Off the suite")
+    assert [p.take for p in m.info.primitives] == takes and 150 <= m.info.iterations <= 225
     assert len(m.net.takes) == 3 and m.net.names == takes[:2] + ["bounce"]
     # two takes too alike for their PBs: the trainer names them before training (job status), the CLI says it
     from palro_svc.recorder.client import TakesClient

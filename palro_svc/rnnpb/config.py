@@ -57,6 +57,14 @@ class RNNPBConfig:
     gru_r_floor_end: float = 0.6  # fraction of max_iters where the held floor starts to anneal (to 0 at +0.25)
     gru_select_every: int = 100  # > 0: every so many iterations after the ramp score the rollouts (r = 0, 0.3) of
     #                              each take, keep the best-scoring weights (closed-loop fidelity, train.closed_loop_score)
+    # finishing check (issue 28, docs/rnnpb.md "Off the suite"): at max_iters, while a primitive × r is
+    # off target in the selected snapshot, go on in chunks, the off-target primitives' loss weighted up
+    gru_finish_iters: float = 0.5  # budget of the extension, a fraction of max_iters (0 = off: stop at max_iters)
+    gru_finish_chunk: float = 0.1  # one extension chunk, a fraction of max_iters; the check runs at its end
+    gru_finish_weight: float = 4.0  # loss weight of an off-target primitive during a chunk (others 1)
+    gru_finish_lr: float = 1e-3  # the Adam step restarts at this in each chunk, cosine to gru_lr_final (0: stay)
+    gru_finish_r: float = 0.4  # teacher ratio at a chunk's start, annealed to 0 over its first half
+    gru_finish_pb_gap: float = 0.1  # an off-target PB closer than this to another starts again at a free point
     # --- our choices (the paper is silent) -----------------------------------
     bias: bool = True  # biases on hidden, output and context nodes
     learn_c0: bool = True  # initial context is one learned vector shared by all primitives
@@ -116,6 +124,10 @@ class RNNPBConfig:
             (self.gru_var_loss >= 0 and 0.0 <= self.gru_r_floor < 1.0 and 0.0 <= self.gru_r_floor_end <= 1.0,
              "gru_var_loss must be >= 0, gru_r_floor in [0, 1), gru_r_floor_end in [0, 1]"),
             (self.gru_select_every >= 0, "gru_select_every must be >= 0"),
+            (self.gru_finish_iters >= 0 and 0 < self.gru_finish_chunk <= 1 and self.gru_finish_weight >= 1
+             and self.gru_finish_lr >= 0 and self.gru_finish_pb_gap >= 0 and 0 <= self.gru_finish_r < 1,
+             "gru_finish_iters >= 0, gru_finish_chunk in (0, 1], gru_finish_weight >= 1, gru_finish_lr and "
+             "gru_finish_pb_gap >= 0, gru_finish_r in [0, 1)"),
             (self.closed_loop in ("none", "scheduled"), "closed_loop must be 'none' or 'scheduled'"),
             (all(0.0 <= v <= 1.0 for v in (self.r_train_start, self.r_train_hold, self.r_train_end)),
              "teacher ratios must be in [0, 1]"),
@@ -165,13 +177,42 @@ def incremental_iters(K: int, k_new: int) -> int:
     return max(1, min(INCREMENTAL_ITERS * k_new, sized_for(K)["max_iters"]))
 
 
-def sized_for(K: int) -> dict:
-    """{"gru_hidden", "n_pb", "max_iters"} for a GRU model of K primitives (the sizing rule)."""
+# Fast takes (issue 28, docs/rnnpb.md "Sizes from K"): a take is fast when one of its moving joints
+# oscillates at FAST_HZ or more (<= 6.7 network steps a period); each counts FAST_WEIGHT more primitives
+# in the hidden-unit rule. OOS-DEV K = 12 with 6 fast: 80 units 15/24 on target (a 2.4 Hz nod frozen at
+# 0.00), 128 units 22/24 at the schedule's end, 24/24 after the finishing check. The suite's generated
+# draws have none (sizes unchanged for them).
+FAST_HZ = 1.5
+FAST_WEIGHT = 2
+
+
+def fast_takes(takes, step_s: float = 0.1) -> int:
+    """How many takes ((T, N) scaled, range 1 per joint) have a moving joint (std > 1 % of the range)
+    whose dominant frequency is FAST_HZ or more, periodic (>= 2 cycles, the peak >= half the power)."""
+    import numpy as np  # here: importing the config must not import numpy (cli startup)
+
+    from palro_svc.rnnpb.fidelity import MOVING_FRAC, dominant_frequency
+
+    n = 0
+    for x in takes:
+        x = np.asarray(x, float)
+        for j in np.flatnonzero(x.std(0) > MOVING_FRAC):
+            f, share = dominant_frequency(x[:, j], step_s)
+            if f >= FAST_HZ and share >= 0.5 and f * len(x) * step_s >= 2.0:
+                n += 1
+                break
+    return n
+
+
+def sized_for(K: int, n_fast: int = 0) -> dict:
+    """{"gru_hidden", "n_pb", "max_iters"} for a GRU model of K primitives, n_fast of them fast
+    (`fast_takes`; the sizing rule). The hidden units grow with sqrt(K + FAST_WEIGHT·n_fast)."""
     if K < 1:
         raise RNNPBError(f"need at least one primitive, not {K}")
+    k_h = K + FAST_WEIGHT * max(0, n_fast)
+    H = SIZE_BASE["gru_hidden"] * math.sqrt(max(k_h, SIZE_BASE_K) / SIZE_BASE_K)
     if K <= SIZE_BASE_K:
-        return dict(SIZE_BASE)
-    H = SIZE_BASE["gru_hidden"] * math.sqrt(K / SIZE_BASE_K)
+        return {**SIZE_BASE, "gru_hidden": max(SIZE_BASE["gru_hidden"], 16 * int(H // 16))}
     return {"gru_hidden": max(SIZE_BASE["gru_hidden"], 16 * int(H // 16)),  # multiples of 16, rounded down
             "n_pb": max(SIZE_BASE["n_pb"], math.ceil(math.log2(K))),
             "max_iters": SIZE_BASE["max_iters"] + ITERS_PER_EXTRA_PRIMITIVE * (K - SIZE_BASE_K)}
@@ -220,15 +261,17 @@ def make_config(base: dict | None = None, **overrides) -> RNNPBConfig:
     return RNNPBConfig(**{k: _check_type(k, v, known[k]) for k, v in merged.items()})
 
 
-def config_from_preset(name: str, primitives: int | None = None, **overrides) -> RNNPBConfig:
+def config_from_preset(name: str, primitives: int | None = None, takes=None, **overrides) -> RNNPBConfig:
     """Preset "exp1" (Table 1) or "exp2" (Table 3) with overrides checked by name and type.
-    primitives: K, for the GRU cell's sizes by `sized_for` (what is given in overrides wins)."""
+    primitives: K, for the GRU cell's sizes by `sized_for` (what is given in overrides wins);
+    takes: the K scaled takes, so that the fast ones count (`fast_takes`)."""
     if name not in PRESETS:
         raise RNNPBError(f"unknown RNNPB preset {name!r}; known: {', '.join(PRESETS)}")
     if overrides.get("optimizer") == "paper":  # gradient descent with β is the paper's, on the paper's cell
         overrides.setdefault("cell", "elman")
     if overrides.get("cell", RNNPBConfig.cell) == "gru":
-        for key, value in (sized_for(primitives) if primitives else {"n_pb": GRU_N_PB}).items():
+        n_fast = fast_takes(takes) if takes is not None else 0
+        for key, value in (sized_for(primitives, n_fast) if primitives else {"n_pb": GRU_N_PB}).items():
             overrides.setdefault(key, value)
     return make_config(PRESETS[name], **overrides)
 

@@ -135,6 +135,7 @@ class Trainer:
                                         foreach=True)
             w = gru.loss_weights(self.X, self.lengths, cfg.gru_loss_floor)  # (K,N)
             self.wmask = (self.mask[..., None] * w[:, None, :] / self.mask.sum()).transpose(0, 1).contiguous()
+            self.wmask0 = self.wmask  # (S,K,N) the weights of before the finishing check's
             self.var_t, self.var_w = gru.variance_targets(self.X, self.lengths)
             self.ws, self.ws_score = gru.Workspace(), gru.Workspace()  # BPTT's buffers, made once (gru.Workspace)
         else:
@@ -143,6 +144,10 @@ class Trainer:
         self.iteration = 0
         self.curve: list[tuple[int, float]] = []
         self.best: dict | None = None  # closed-loop selection (gru_select_every): score, iteration, weights, u
+        self.score_log: list[tuple[int, int, float]] = []  # (iteration, primitive × r on target, margin) per check
+        self.extra_iters = 0  # iterations granted past max_iters by the finishing check (_finish_check)
+        self.finish_log: list[dict] = []  # what the finishing check saw and did, one entry per check
+        self._reseeded: set[str] = set()  # primitives whose PB the finishing check moved (once each)
 
     @torch.no_grad()
     def _start_from(self, base, new_pb: str = "free") -> None:
@@ -182,11 +187,17 @@ class Trainer:
         the old primitives' PBs, whose motions it drags along; a free point that already moves like
         the take leaves fewer iterations to the teach-to-play path. Off the corners (0.15/0.85),
         where eq. (1)'s sigmoid still has a slope for the PB to move."""
+        self._place_at_free_pb(list(range(k_old, self.X.shape[0])), list(range(k_old)))
+
+    @torch.no_grad()
+    def _place_at_free_pb(self, ks: list[int], keep: list[int]) -> None:
+        """Put each PB of ks at the best free grid point (see _free_pb_start), away from the PBs of keep
+        and of the ks placed before it."""
         c, m = self.cfg, self.model
         lv = torch.tensor(self.FREE_PB_LEVELS, dtype=self.dtype, device=self.device)
         grid = torch.cartesian_prod(*([lv] * c.n_pb)).reshape(-1, c.n_pb)  # (G,P)
-        taken = m.pb_output(self.u[:k_old, 0])  # (k_old,P)
-        for k in range(k_old, self.X.shape[0]):
+        taken = m.pb_output(self.u[keep, 0])  # (len(keep),P)
+        for k in ks:
             far = torch.cdist(grid, taken).min(1).values >= self.FREE_PB_MIN_DIST
             cand = grid[far] if bool(far.any()) else grid
             n = int(self.lengths[k])
@@ -204,6 +215,11 @@ class Trainer:
         """Training teacher ratio r of eq.(7) at iteration it (1 = teacher forcing)."""
         c = self.cfg
         q = it / c.max_iters
+        if self.gru and it >= c.max_iters and self.extra_iters > 0:
+            # a finishing chunk: r from gru_finish_r back to 0 over its first half, then free-running, as the
+            # schedule's anneal (from a frozen rollout's fixed point, r = 0 alone sees only the mean error)
+            chunk = max(1, round(c.gru_finish_chunk * c.max_iters))
+            return max(0.0, c.gru_finish_r * (1.0 - 2.0 * ((it - c.max_iters) % chunk) / chunk))
         if self.gru:  # a straight ramp to the floor, held, annealed to 0, then free-running to the end
             f = c.gru_r_floor
             if q < c.gru_ramp_frac:
@@ -227,8 +243,18 @@ class Trainer:
         S = self.X.shape[1] - 1
         return torch.full((S,), self.teacher_ratio(it), dtype=self.dtype, device=self.device)
 
+    @property
+    def end_iteration(self) -> int:
+        """Where training stops: max_iters plus what the finishing check granted so far."""
+        return self.cfg.max_iters + self.extra_iters
+
     def lr(self, it: int) -> float:
         c = self.cfg
+        if self.gru and it >= c.max_iters and c.gru_finish_lr > 0 and self.extra_iters > 0:
+            # a finishing chunk: the step restarts at gru_finish_lr and decays (cosine) to gru_lr_final by its end
+            chunk = max(1, round(c.gru_finish_chunk * c.max_iters))
+            q = min(1.0, ((it - c.max_iters) % chunk) / chunk)
+            return c.gru_lr_final + 0.5 * (c.gru_finish_lr - c.gru_lr_final) * (1 + math.cos(math.pi * q))
         q = min(1.0, it / c.max_iters)
         hi, lo = (c.gru_lr, c.gru_lr_final) if self.gru else (c.adam_lr, c.adam_lr_final)
         return lo + 0.5 * (hi - lo) * (1 + math.cos(math.pi * q))
@@ -292,29 +318,93 @@ class Trainer:
         self.curve.append((self.iteration, rmse))
         e = c.gru_select_every
         if e > 0 and self.iteration >= c.gru_ramp_frac * c.max_iters and (
-                self.iteration % e == 0 or self.iteration == c.max_iters):
-            score = self.closed_loop_score()
+                self.iteration % e == 0 or self.iteration in (c.max_iters, self.end_iteration)):
+            n_ok, margin, off = self._closed_loop_eval()
+            score = (n_ok, margin)
+            self.score_log.append((self.iteration, *score))
             # the latest of the snapshots with the most primitive × r on target: the margin is only
             # reported (preferring it picked a barely trained early snapshot when none was on target)
             if self.best is None or score[0] >= self.best["score"][0]:
-                self.best = {"score": score, "iteration": self.iteration,
+                self.best = {"score": score, "iteration": self.iteration, "off": off,
                              "model": {n: t.detach().clone() for n, t in self.model.state_dict().items()},
                              "u": self.u.detach().clone()}
+            if self.iteration == self.end_iteration and c.gru_finish_iters > 0:
+                self._finish_check()
         return self.iteration, rmse
 
+    def _finish_check(self) -> None:
+        """At the end of training (max_iters, then each chunk's end): while the selected snapshot has a
+        primitive × r off target and the budget (gru_finish_iters × max_iters) allows, grant one more
+        chunk (gru_finish_chunk × max_iters) that replays the schedule's tail: the teacher ratio from
+        gru_finish_r back to 0 over its first half, then free-running, the Adam step restarted at
+        gru_finish_lr and decayed to gru_lr_final, the off-target primitives' loss weighted by
+        gru_finish_weight; an off-target PB closer than gru_finish_pb_gap to another's starts again at
+        the best free PB point. The closed-loop selection goes on over the chunks, so the exported
+        weights are never worse (by its score) than those of max_iters. What was seen and done is in
+        finish_log. Why (issue 28, docs/rnnpb.md "Off the suite"): off the suite, which primitive is
+        still frozen when the schedule ends varies with the set; a fixed longer schedule costs every set."""
+        c, K = self.cfg, self.X.shape[0]
+        n_ok, _ = self.best["score"]
+        off = [(self.names[k], r) for k, r in self.best["off"]]
+        chunk = max(1, round(c.gru_finish_chunk * c.max_iters))
+        budget = round(c.gru_finish_iters * c.max_iters)
+        entry = {"iteration": self.iteration, "selected": self.best["iteration"], "on_target": n_ok,
+                 "of": 2 * K, "off": [f"{n} r={r:g}" for n, r in off]}
+        if n_ok >= 2 * K or self.extra_iters + chunk > budget:
+            entry["action"] = "stop: all on target" if n_ok >= 2 * K else f"stop: budget of {budget} iterations spent"
+            self.finish_log.append(entry)
+            return
+        ks = sorted({k for k, _ in self.best["off"]})
+        self._weight_primitives(ks)
+        moved = self._move_pbs_apart(ks) if c.gru_finish_pb_gap > 0 else []
+        self.extra_iters += chunk
+        entry.update(action=f"extend by {chunk} iterations", weighted=[self.names[k] for k in ks], moved_pbs=moved)
+        self.finish_log.append(entry)
+
+    def _weight_primitives(self, ks: list[int]) -> None:
+        """Loss weight gru_finish_weight on the primitives ks, 1 on the others (the weights of before × that)."""
+        w = torch.ones(self.X.shape[0], dtype=self.dtype, device=self.device)
+        w[ks] = self.cfg.gru_finish_weight
+        self.wmask = (self.wmask0 * w[None, :, None]).contiguous()
+
     @torch.no_grad()
+    def _move_pbs_apart(self, ks: list[int]) -> list[str]:
+        """Each PB of ks closer than gru_finish_pb_gap to another primitive's (two primitives on one
+        corner of [0, 1]^P both freeze) starts again at the best free PB point (_place_at_free_pb),
+        once per primitive and training."""
+        c, moved = self.cfg, []
+        for k in ks:
+            if self.names[k] in self._reseeded:
+                continue
+            pb = self.model.pb_output(self.u[:, 0])  # (K,P)
+            d = torch.linalg.norm(pb - pb[k], dim=1)
+            d[k] = math.inf
+            j = int(torch.argmin(d))
+            if float(d[j]) >= c.gru_finish_pb_gap:
+                continue
+            self._place_at_free_pb([k], [i for i in range(len(pb)) if i != k])
+            self._reseeded.add(self.names[k])
+            moved.append(f"{self.names[k]} ({float(d[j]):.3f} from {self.names[j]}) to "
+                         f"{[round(v, 2) for v in self.model.pb_output(self.u[k, 0]).tolist()]}")
+        return moved
+
     def closed_loop_score(self) -> tuple[int, float]:
+        """(primitive × r on target, worst margin): `_closed_loop_eval` without the off-target list."""
+        return self._closed_loop_eval()[:2]
+
+    @torch.no_grad()
+    def _closed_loop_eval(self) -> tuple[int, float, list[tuple[int, float]]]:
         """(primitive × r on target, worst margin) of the rollouts at r = 0 and r = 0.3 (eq. (7))
         of every take from its first frame, by the fidelity report's measures in scaled units (range 1):
         the margin is min over primitives and moving joints of var kept / 0.8, 1.25 / var kept
         and phase / 0.9 (>= 1 on target). Why: at r = 0 the training error can be low while a
         fast oscillation has stopped, and which iteration keeps every primitive moving varies
-        (docs/rnnpb.md)."""
+        (docs/rnnpb.md). Also returns the off-target (primitive index, r) pairs."""
         m = self.model
         W4x, W4h, bias, Wo, bo, h0 = gru.effective(m, m.pb_output(self.u.reshape(self.u.shape[0], -1)))
         N = self.X.shape[2]
         lo, hi, names = np.zeros(N), np.ones(N), [str(j) for j in range(N)]
-        n_ok, margin = 0, math.inf
+        n_ok, margin, off = 0, math.inf, []
         for r in (0.0, 0.3):
             Y = gru.forward(W4x, W4h, bias, Wo, bo, h0, self.X, r, ws=self.ws_score)[4]  # (S,K,N)
             for k, n in enumerate(self.lengths.tolist()):
@@ -322,10 +412,12 @@ class Trainer:
                 g = np.concatenate([x[:1], Y[: n - 1, k].cpu().numpy()])
                 f = fidelity(g, x, names, lo, hi)
                 n_ok += f.ok
+                if not f.ok:
+                    off.append((k, r))
                 for j in f.joints:
                     v = max(j.var_kept, 1e-9)
                     margin = min(margin, v / VAR_BAND[0], VAR_BAND[1] / v, j.phase / PHASE_MIN)
-        return n_ok, float(margin)
+        return n_ok, float(margin), off
 
     def use_best(self) -> None:
         """Load the weights the closed-loop selection kept (no-op without it)."""
@@ -340,7 +432,8 @@ class Trainer:
         max_iters = self.cfg.max_iters if max_iters is None else max_iters
         target = self.cfg.target_rmse if target_rmse is None else target_rmse
         it, rmse = self.iteration, float("nan")
-        while self.iteration < max_iters:
+        # the whole schedule (max_iters) includes what the finishing check grants at its end
+        while self.iteration < max_iters + (self.extra_iters if max_iters == self.cfg.max_iters else 0):
             it, rmse = self.step()
             if (callback is not None and callback(it, rmse)) or rmse <= target:
                 break
@@ -376,8 +469,14 @@ class Trainer:
             # deepcopy: Adam updates its moment tensors in place, a live reference would drift
             "opt": copy.deepcopy(self.opt.state_dict()) if self.opt is not None else None,
             "rng": self.gen.get_state(), "curve": [list(x) for x in self.curve],
+            "finish": {"extra_iters": self.extra_iters, "log": copy.deepcopy(self.finish_log),
+                       "reseeded": sorted(self._reseeded),
+                       "weighted": [self.names.index(n) for n in (self.finish_log[-1].get("weighted", [])
+                                                                  if self.finish_log else [])]},
+            "score_log": [list(x) for x in self.score_log],
             "best": None if self.best is None else {
                 "score": list(self.best["score"]), "iteration": self.best["iteration"],
+                "off": [list(x) for x in self.best.get("off", [])],
                 "model": {n: t.cpu().clone() for n, t in self.best["model"].items()}, "u": self.best["u"].cpu().clone()},
         }
 
@@ -400,8 +499,15 @@ class Trainer:
         b = sd.get("best")
         self.best = None if b is None else {
             "score": (int(b["score"][0]), float(b["score"][1])), "iteration": int(b["iteration"]),
+            "off": [(int(k), float(r)) for k, r in b.get("off", [])],
             "model": {n: t.to(self.device) for n, t in b["model"].items()}, "u": b["u"].to(self.device)}
         self.curve = [(int(i), float(r)) for i, r in sd["curve"]]
+        fin = sd.get("finish") or {}  # a checkpoint of before the finishing check has none
+        self.extra_iters, self.finish_log = int(fin.get("extra_iters", 0)), list(fin.get("log", []))
+        self._reseeded = set(fin.get("reseeded", []))
+        self.score_log = [(int(i), int(n), float(m)) for i, n, m in sd.get("score_log", [])]
+        if self.gru:
+            self._weight_primitives(list(fin.get("weighted", [])))
         self.names = list(sd["names"])
 
 

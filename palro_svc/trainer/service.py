@@ -251,7 +251,7 @@ class TrainerService:
         robot.indices(joints)  # unknown joint names are refused here
         if base is not None:  # the base's network and recipe, trained for the incremental length
             cfg = _extension_config(base.net.cfg, iterations, overrides)
-        else:
+        else:  # checked here, before the takes are fetched; sized again below with their fast ones
             cfg = config_from_preset(
                 preset, optimizer=optimizer, max_iters=iterations, seed=int(req.seed),
                 n_in=len(joints), primitives=len(req.takes), **overrides,
@@ -263,6 +263,11 @@ class TrainerService:
             except NotFound as exc:
                 raise NotFound(f"take {name!r}: {exc}") from None
         sequences, starts, scaling = prepare(takes, robot, joints, step_s=0.1)
+        if base is None:  # the sizes from K and the takes' fast ones (config.sized_for, fast_takes)
+            cfg = config_from_preset(
+                preset, optimizer=optimizer, max_iters=iterations, seed=int(req.seed),
+                n_in=len(joints), primitives=len(req.takes), takes=sequences, **overrides,
+            )
         names = list(req.primitive_names) or list(req.takes)
         fingerprint = take_fingerprint(takes)
         all_names, all_seqs = names, sequences
@@ -444,7 +449,7 @@ class TrainerService:
         last_ckpt = last_pub = t0
         export_s = _export_estimate(trainer)
         rmse = float("nan")
-        while trainer.iteration < req.iterations:
+        while trainer.iteration < req.iterations + trainer.extra_iters:  # + what the finishing check grants
             if stop.is_set():
                 jd.write_checkpoint(trainer.state_dict())
                 st.state = "queued"  # resumed at the next start
@@ -464,7 +469,7 @@ class TrainerService:
             if now - last_pub >= 1.0 / self.config.progress_hz:
                 done = it - start_iter
                 st.iteration, st.rmse, st.elapsed_s = it, rmse, now - t0
-                st.eta_s = (now - t0) / max(done, 1) * (req.iterations - it) + export_s
+                st.eta_s = (now - t0) / max(done, 1) * (req.iterations + trainer.extra_iters - it) + export_s
                 if not st.expected_s and done >= 20 and now - t0 >= 0.5:  # the pace of the first iterations
                     st.expected_s = (now - t0) / done * (req.iterations - start_iter) + export_s
                 self._set(st, persist=False)
