@@ -91,6 +91,25 @@ def _tight_timers():
         pass
 
 
+# The chain stands in for servos, which never wait for the host's CPU. The
+# robot node runs at SCHED_FIFO 20-21 and the generator at 10 (palro up, the
+# tests' stacks); an emulated servo at normal priority starved behind them on
+# two cores and missed 3 Sync Reads and a ping in a row (the Dynamixel demo
+# test at load ~6: "servo 19 (head_pan): not answering"). So its device
+# loop asks for a priority above the robot's.
+CHAIN_RT_PRIORITY = 30
+
+
+def _hardware_priority():
+    """SCHED_FIFO CHAIN_RT_PRIORITY for this thread (Linux: pid 0 is the
+    calling thread); without CAP_SYS_NICE it stays as it is. The loop waits
+    in select(), so it cannot hold a core."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(CHAIN_RT_PRIORITY))
+    except (OSError, AttributeError):
+        pass
+
+
 def parse_ids(text: str) -> list[int]:
     """"1-20" or "1,3,5-7" -> the ids."""
     out: list[int] = []
@@ -258,6 +277,7 @@ class EmulatedChain:
     # --- the device loop ----------------------------------------------------
     def _loop(self):
         _tight_timers()
+        _hardware_priority()
         while self._running:
             now = time.monotonic()
             while self._out and self._out[0][0] <= now:
