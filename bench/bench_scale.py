@@ -103,33 +103,79 @@ def _baseline_recognizer():
 
 
 def _recognition(tm, names, raw, mod=None, warp: float = 0.1):
+    recognize = (mod.recognize if mod is not None else __import__("palro_svc.rnnpb.recognize", fromlist=["x"]).recognize)
+    r = _side_by_side(tm, names, raw, {"r": recognize}, warp)["r"]
+    r.pop("answers")
+    return r
+
+
+def _side_by_side(tm, names, raw, recognizers: dict, warp: float) -> dict:
+    """{label: results} of each recognizer (tm, window) -> Recognition on the variants of every take and
+    on the strangers, interleaved window by window (the order alternating), so that they share the
+    machine's load; latency of the variants, 1 thread."""
     import motion_suite as ms
 
-    recognize = (mod.recognize if mod is not None else __import__("palro_svc.rnnpb.recognize", fromlist=["x"]).recognize)
-    hits, wall, cpu, wrong = [], [], [], []
-    for n, x in zip(names, raw):
-        for vn, v in ms.variants(x, seed=sum(map(ord, n)), warp=warp).items():
+    windows = [(n, vn, tm.scaling.to_net(v)) for n, x in zip(names, raw)
+               for vn, v in ms.variants(x, seed=sum(map(ord, n)), warp=warp).items()]
+    labels = list(recognizers)
+    got = {lb: [] for lb in labels}
+    wall, cpu = {lb: [] for lb in labels}, {lb: [] for lb in labels}
+    for i, (n, vn, x) in enumerate(windows):
+        for lb in (labels if i % 2 == 0 else labels[::-1]):
             t0, c0 = time.perf_counter(), time.process_time()
-            got = recognize(tm, tm.scaling.to_net(v))
-            wall.append(time.perf_counter() - t0)
-            cpu.append(time.process_time() - c0)
-            hits.append(got.name == n)
-            if got.name != n:
-                wrong.append(f"{n} {vn} -> {got.name}")
-    refused = {n: recognize(tm, tm.scaling.to_net(ms.at_steps(n))).name == "unknown" for n in ms.UNKNOWN}
-    return {"variants": len(hits), "accuracy": float(np.mean(hits)), "strangers": len(refused),
-            "strangers_refused": float(np.mean(list(refused.values()))),
-            "not_refused": [n for n, ok in refused.items() if not ok], "wrong": wrong, "warp": warp,
-            "latency_ms_p50": 1e3 * float(np.percentile(wall, 50)), "latency_ms_p95": 1e3 * float(np.percentile(wall, 95)),
-            "cpu_ms_p95": 1e3 * float(np.percentile(cpu, 95))}
+            got[lb].append(recognizers[lb](tm, x))
+            wall[lb].append(time.perf_counter() - t0)
+            cpu[lb].append(time.process_time() - c0)
+    strangers = {lb: {s: recognizers[lb](tm, tm.scaling.to_net(ms.at_steps(s))) for s in ms.UNKNOWN} for lb in labels}
+    out = {}
+    for lb in labels:
+        hits = [g.name == n for g, (n, _, _) in zip(got[lb], windows)]
+        refused = {s: g.name == "unknown" for s, g in strangers[lb].items()}
+        out[lb] = {"variants": len(hits), "accuracy": float(np.mean(hits)), "strangers": len(refused),
+                   "strangers_refused": float(np.mean(list(refused.values()))),
+                   "not_refused": [s for s, ok in refused.items() if not ok],
+                   "wrong": [f"{n} {vn} -> {g.name}" for g, (n, vn, _) in zip(got[lb], windows) if g.name != n],
+                   "warp": warp, "answers": [(g.name, g.speed, g.confidence) for g in got[lb] + list(strangers[lb].values())],
+                   **{f"latency_ms_p{q}": 1e3 * float(np.percentile(wall[lb], q)) for q in (50, 95)},
+                   **{f"cpu_ms_p{q}": 1e3 * float(np.percentile(cpu[lb], q)) for q in (50, 95)}}
+    return out
+
+
+def _same_answers(a: dict, b: dict) -> dict:
+    """Whether two recognizers named every window alike (name, speed) and how far their confidences are."""
+    pa, pb = a["answers"], b["answers"]
+    return {"same_names_and_speeds": all(x[:2] == y[:2] for x, y in zip(pa, pb)) and len(pa) == len(pb),
+            "max_confidence_diff": max(abs(x[2] - y[2]) for x, y in zip(pa, pb))}
+
+
+def _steps_fraction(tm, names, raw, warp: float) -> dict:
+    """The pruned scoring's candidate-steps over the full pass's, on the same windows (untimed)."""
+    import motion_suite as ms
+    from palro_svc.rnnpb import recognize as rec
+
+    margin = rec.PRUNE_MARGIN_T * rec._temperature(tm.calibration)
+    fr = {"variants": [], "strangers": []}
+    for n, x in zip(names, raw):
+        for v in ms.variants(x, seed=sum(map(ord, n)), warp=warp).values():
+            fr["variants"].append(tm.scaling.to_net(v))
+    fr["strangers"] = [tm.scaling.to_net(ms.at_steps(s)) for s in ms.UNKNOWN]
+    out = {}
+    for what, xs in fr.items():
+        sc = [rec._score_pruned(tm, x, rec._window(tm, x)[1], margin) for x in xs]
+        out[what] = sum(p.steps for p in sc) / sum(p.full_steps for p in sc)
+    return out
 
 
 def run_recognition(K: int, model: Path | None, baseline: bool = True) -> dict:
     """Recognition of a stored model of the first K TEST gestures (trained with the defaults, as
-    `rnnpb K` trains them: `rnnpb K --save DIR` writes it), by today's recognizer and, side by side
-    in this process on the same model and variants, by the baseline (BASELINE_RECOGNIZER); each
-    calibrates the model itself first (its thresholds are its own). model None: a network of the rule's
-    sizes for K that was never trained (latency only: what a window costs does not depend on the weights)."""
+    `rnnpb K` trains them: `rnnpb K --save DIR` writes it), by today's recognizer (its scoring pruned
+    exactly), side by side with today's full pass (the same recognizer scoring every candidate to the
+    end, interleaved window by window) and, afterwards in this process on the same model and variants,
+    by the baseline (BASELINE_RECOGNIZER); each calibrates the model itself first (its thresholds are
+    its own). model None: a network of the rule's sizes for K that was never trained (latency only:
+    what a window costs does not depend on the weights; pruning does)."""
+    import functools
+
     import torch
 
     import motion_suite as ms
@@ -153,16 +199,51 @@ def run_recognition(K: int, model: Path | None, baseline: bool = True) -> dict:
     raw = [ms.at_steps(n) for n in names]
     out = {"K": K, "hidden": tm.cfg.gru_hidden, "n_pb": tm.cfg.n_pb, "iterations": len(tm.curve),
            "latency_only": model is None}
-    for label, mod in (("today", today), *((("baseline", _baseline_recognizer()),) if baseline else ())):
+
+    def show(label):
+        r = out[label]
+        print(f"K={K} {label}: {r['accuracy']:.1%} named, {r['strangers_refused']:.0%} refused, p50/p95 "
+              f"{r['latency_ms_p50']:.0f}/{r['latency_ms_p95']:.0f} ms wall ({r['cpu_ms_p50']:.0f}/{r['cpu_ms_p95']:.0f} "
+              f"CPU), load {r['load_avg']}", flush=True)
+
+    load0, t0 = os.getloadavg()[0], time.perf_counter()
+    tm.calibration = today.calibrate(tm, [tm.scaling.to_net(x) for x in raw])
+    cal_s = time.perf_counter() - t0
+    both = _side_by_side(tm, names, raw, {"today": today.recognize,
+                                          "full pass": functools.partial(today.recognize, full_pass=True)}, WARP)
+    load = [load0, os.getloadavg()[0]]
+    for label, r in both.items():
+        out[label] = {**r, "calibration_s": cal_s, "load_avg": load, "when": time.strftime("%Y-%m-%d")}
+        show(label)
+    out["today"]["scorer"] = "pruned"
+    out["today"]["steps_fraction"] = _steps_fraction(tm, names, raw, WARP)
+    out["today"]["vs_full_pass"] = _same_answers(both["today"], both["full pass"])
+    for label in both:
+        out[label].pop("answers")
+    print(f"K={K}: candidate-steps run {out['today']['steps_fraction']}, {out['today']['vs_full_pass']}", flush=True)
+    if baseline:
+        mod = _baseline_recognizer()
         load0, t0 = os.getloadavg()[0], time.perf_counter()
         tm.calibration = mod.calibrate(tm, [tm.scaling.to_net(x) for x in raw])
         cal_s = time.perf_counter() - t0
-        out[label] = {**_recognition(tm, names, raw, mod, warp=WARP), "calibration_s": cal_s,
-                      "load_avg": [load0, os.getloadavg()[0]]}
-        r = out[label]
-        print(f"K={K} {label}: {r['accuracy']:.1%} named, {r['strangers_refused']:.0%} refused, p95 "
-              f"{r['latency_ms_p95']:.0f} ms wall ({r['cpu_ms_p95']:.0f} CPU), load {r['load_avg']}", flush=True)
+        out["baseline"] = {**_recognition(tm, names, raw, mod, warp=WARP), "calibration_s": cal_s,
+                           "load_avg": [load0, os.getloadavg()[0]], "when": time.strftime("%Y-%m-%d")}
+        show("baseline")
     return out
+
+
+def _keep_history(prev: dict | None, res: dict) -> dict:
+    """A recognition run of K merged over the one before: rows it did not measure again are kept
+    (the baseline with --no-baseline), and the last today's when it was another scorer (as `before`)."""
+    if not prev:
+        return res
+    for label in ("baseline", "before"):
+        if label in prev and label not in res:
+            res[label] = prev[label]
+    if "today" in prev and prev["today"].get("scorer") != res["today"].get("scorer"):
+        res["before"] = {**prev["today"], "scorer": prev["today"].get("scorer", "one pass"),
+                         "when": prev["today"].get("when", "")}
+    return res
 
 
 def one_k(K: int, add: bool, save: Path | None = None) -> dict:
@@ -635,7 +716,7 @@ def plots(data: dict) -> list[str]:
         a2.set_ylabel("share of variants named (±15 % warp)")
         a3 = a2.twinx()
         kl = sorted(int(k) for k in rc)
-        for label, m, c in (("today", "^-", "tab:red"), ("baseline", "v--", "tab:purple")):
+        for label, m, c in (("today", "^-", "tab:red"), ("full pass", "x:", "tab:olive"), ("baseline", "v--", "tab:purple")):
             k_ = [k for k in kl if label in rc[str(k)]]
             a3.plot(k_, [rc[str(k)][label]["cpu_ms_p95"] for k in k_], m, color=c, alpha=0.7,
                     label=f"{label}: CPU p95 ms per window")
@@ -789,24 +870,39 @@ def _render_issue28(data: dict) -> list[str]:
                      f"{r['new_on_target'] if label != 'base' else '—'}/2 | {'; '.join(r['misses']) or 'none'} |")
     rc = data.get("recognition")
     if rc:
-        L += ["", "## Recognition (issue 28): the learned PBs × 5 replay speeds, one float32 pass", "",
+        L += ["", "## Recognition (issue 28): the learned PBs × 5 replay speeds, one float32 pass, pruned exactly", "",
               "`bench_scale.py recognition K --model FILE`: the TEST model of K (the rnnpb runs' recipe), each recognizer "
               "calibrating it itself, then the variants of every take (noise, ±15 % time warp, ±10 % amplitude) and the "
-              "10 strangers; the baseline is recognize.py of before (`BASELINE_RECOGNIZER`), side by side in one process. "
-              "Latency: one window (the whole 5-7 s take) in, the answer out, 1 thread.", "",
-              "| K | H / P | recognizer | variants named | strangers refused | p50 / p95 ms wall | p95 ms CPU | "
-              "calibration s | load | misnamed |", "|---|---|---|---|---|---|---|---|---|---|"]
+              "10 strangers. `today` scores the candidates by branch and bound (palro_svc/rnnpb/prune.py), `full pass` is "
+              "the same recognizer scoring every candidate to the end (`recognize(..., full_pass=True)`), the two "
+              "interleaved window by window in one process; `before` is the last run of the one-pass recognizer (before "
+              "pruning), kept as it was measured; the baseline is recognize.py of before issue 28 "
+              "(`BASELINE_RECOGNIZER`), in the same process after them. Latency: one window (the whole 5-7 s take) in, "
+              "the answer out, 1 thread. Candidate-steps: the pruned scoring's share of the full pass's, variants / "
+              "strangers. The full pass of these runs also has forward-only buffers (`gru.Workspace` makes the backward "
+              "pass's on its first use: 7-8 % of the full pass's p50 CPU at K = 32 on DEV); the rest of its difference "
+              "from `before` is the machine's, run to run.", "",
+              "| K | H / P | recognizer | variants named | strangers refused | p50 / p95 ms wall | p50 / p95 ms CPU | "
+              "candidate-steps | calibration s | load | misnamed |", "|---|---|---|---|---|---|---|---|---|---|---|"]
         for k in sorted(rc, key=int):
             r = rc[k]
-            for label in ("today", "baseline"):
+            for label in ("today", "full pass", "before", "baseline"):
                 if label not in r:
                     continue
                 x = r[label]
                 named = "— (never trained: latency only)" if r.get("latency_only") else f"{x['accuracy']:.1%} of {x['variants']}"
                 refused = "—" if r.get("latency_only") else f"{x['strangers_refused']:.0%} (kept: {', '.join(x['not_refused']) or 'none'})"
-                L.append(f"| {k} | {r['hidden']} / {r['n_pb']} | {label} | {named} | {refused} | "
-                         f"{x['latency_ms_p50']:.0f} / **{x['latency_ms_p95']:.0f}** | {x['cpu_ms_p95']:.0f} | "
-                         f"{x['calibration_s']:.1f} | {x['load_avg'][0]:.0f}-{x['load_avg'][1]:.0f} | "
+                cpu50 = f"{x['cpu_ms_p50']:.0f}" if "cpu_ms_p50" in x else "—"
+                fr = x.get("steps_fraction")
+                steps = f"{fr['variants']:.0%} / {fr['strangers']:.0%}" if fr else ("100 %" if label != "baseline" else "—")
+                same = x.get("vs_full_pass")
+                if same:
+                    steps += (" (answers = full pass" if same["same_names_and_speeds"] else " (answers differ") + \
+                        f", confidence ±{same['max_confidence_diff']:.0e})"
+                tag = f"{label} ({x['when']})" if label == "before" and x.get("when") else label
+                L.append(f"| {k} | {r['hidden']} / {r['n_pb']} | {tag} | {named} | {refused} | "
+                         f"{x['latency_ms_p50']:.0f} / **{x['latency_ms_p95']:.0f}** | {cpu50} / {x['cpu_ms_p95']:.0f} | "
+                         f"{steps} | {x['calibration_s']:.1f} | {x['load_avg'][0]:.1f}-{x['load_avg'][1]:.1f} | "
                          f"{'—' if r.get('latency_only') else ('; '.join(x['wrong']) or 'none')} |")
     return L
 
@@ -1033,8 +1129,8 @@ def main(argv: list[str]) -> None:
         K = int(argv[1])
         res = run_recognition(K, Path(argv[argv.index("--model") + 1]) if "--model" in argv else None,
                               baseline="--no-baseline" not in argv)
-        _merge("recognition", {**json.loads(OUT.read_text()).get("recognition", {}), str(K): res} if OUT.exists()
-               else {str(K): res})
+        done = json.loads(OUT.read_text()).get("recognition", {}) if OUT.exists() else {}
+        _merge("recognition", {**done, str(K): _keep_history(done.get(str(K)), res)})
     elif what == "speed":  # speed [K ...]
         run_speed(tuple(int(a) for a in argv[1:]) or (8, 16, 32))
     elif what == "teach":  # teach [K]: palro teach record NEW --learn on a stack that knows K TEST gestures

@@ -154,10 +154,17 @@ class Workspace:
         self.gs, self.rzs, self.rs, self.zs, self.nxs, self.nhs = (v.unbind(0) for v in (
             G, G[..., : 2 * H], G[..., :H], G[..., H: 2 * H], G[..., 2 * H: 3 * H], G[..., 3 * H:]))
         self.ns, self.hs = self.Nn.unbind(0), self.Hs.unbind(0)
-        self.coef, self.Dc, self.DYo = e(S, K, 5, H), e(S, K, 5 * H), e(S, K, H)
-        self.dyos, self.dyo1s = self.DYo.unbind(0), self.DYo.unsqueeze(2).unbind(0)  # dh(t) accumulates in DYo[t]
-        self.dcs, self.d5s, self.cs = self.Dc.unbind(0), self.Dc.view(S, K, 5, H).unbind(0), self.coef.unbind(0)
-        self.eye = torch.eye(H, dtype=dt, device=dev)
+        self.coef = None  # the backward pass's buffers: made on its first use (recognition only runs forward)
+        return self
+
+    def for_backward(self) -> "Workspace":
+        if self.coef is None:
+            S, K, N, H, dt, dev = self.key
+            e = lambda *shape: torch.empty(*shape, dtype=dt, device=dev)  # noqa: E731
+            self.coef, self.Dc, self.DYo = e(S, K, 5, H), e(S, K, 5 * H), e(S, K, H)
+            self.dyos, self.dyo1s = self.DYo.unbind(0), self.DYo.unsqueeze(2).unbind(0)  # dh(t) accumulates in DYo[t]
+            self.dcs, self.d5s, self.cs = self.Dc.unbind(0), self.Dc.view(S, K, 5, H).unbind(0), self.coef.unbind(0)
+            self.eye = torch.eye(H, dtype=dt, device=dev)
         return self
 
 
@@ -165,7 +172,9 @@ class Workspace:
 def forward(W4x, W4h, bias, Wo, bo, h0, X, r: float, noise=None, ws: Workspace | None = None):
     """Forward pass, time-major. X (K,T,N) teacher, r the teacher ratio of eq. (7) for this
     iteration (one value for all steps), noise (K,S,N) or None; ws the buffers to use (a new
-    Workspace if None).
+    Workspace if None). h0 (H,) the learned initial context, or (K,H) one state per sequence: a
+    teacher-forced pass (r = 1) continued from Hs[-1] of a pass over the steps before computes
+    what one pass over both does (recognition's pruned scoring runs a window in chunks).
 
     The fed-back output is folded into the recurrence: step t's input is
     (1-r)·(h(t) W_o + b_o) + r·x_d(t) (+ noise), so its gate terms are
@@ -176,7 +185,7 @@ def forward(W4x, W4h, bias, Wo, bo, h0, X, r: float, noise=None, ws: Workspace |
     (r, z after the sigmoid; n_x, n_h pre-activations), Nn (S,K,H), Hs (S+1,K,H) with Hs[0] = h0,
     and Y (S,K,N)."""
     K, T, N = X.shape
-    S, H = T - 1, h0.shape[0]
+    S, H = T - 1, h0.shape[-1]
     w = (ws or Workspace()).get(S, K, N, H, X.dtype, X.device)
     Xs, G, Nn, Hs, Y = w.Xs, w.G, w.Nn, w.Hs, w.Y
     Xt = X.transpose(0, 1)
@@ -216,7 +225,7 @@ def backward(W4x, W4h, Wo, Xs, G, Nn, Hs, dY, r: float, ws: Workspace | None = N
     """
     S, K, N = Xs.shape
     H = Nn.shape[2]
-    w = (ws or Workspace()).get(S, K, N, H, Xs.dtype, Xs.device)
+    w = (ws or Workspace()).get(S, K, N, H, Xs.dtype, Xs.device).for_backward()
     R, Z, A, Hp = G[..., :H], G[..., H: 2 * H], G[..., 3 * H:], Hs[:-1]
     coef, Dc = w.coef, w.Dc
     cA = torch.mul(Nn, Nn, out=coef[:, :, 2]).neg_().add_(1).mul_(1 - Z)  # ∂h'/∂(pre-activation of n)

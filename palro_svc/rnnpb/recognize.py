@@ -17,6 +17,10 @@ Method (docs/rnnpb.md):
 - Thresholds come from `calibrate` at training time: recognition is run on
   the training takes and on noisy / time-warped / amplitude-scaled variants of
   them, and each threshold is cfg.rec_margin × the worst value seen.
+- The GRU cell (the default) needs no PB search: the K learned PBs score the window
+  replayed at REC_SPEEDS in one batched pass (_score_learned), which recognize runs pruned
+  exactly (_score_pruned, prune.py: the same answer, candidates that cannot matter dropped
+  as soon as a bound shows it).
 """
 
 from __future__ import annotations
@@ -29,7 +33,7 @@ import torch
 
 from palro_svc.rnnpb.errors import RNNPBError
 from palro_svc.rnnpb.bptt import bptt
-from palro_svc.rnnpb import gru
+from palro_svc.rnnpb import gru, prune
 
 
 @dataclass
@@ -68,7 +72,8 @@ def variants(x: np.ndarray, rng: np.random.Generator, noise=0.01, warps=(0.85, 1
 
 # Teacher ratio of eq. (7) while scoring PB hypotheses (1 = the one-step error). Measured on
 # TEST6 (docs/rnnpb.md): 0.3 and 0.6 name the variants and reject strangers exactly as 1 does,
-# so the one-step error stays, as for the Elman cell.
+# so the one-step error stays, as for the Elman cell. The pruned scoring (_score_pruned) runs the
+# window in chunks, which continue exactly only at r = 1.
 REC_R = 1.0
 
 # Speeds at which a window is replayed (time_warp factors) before the learned PBs score it: the
@@ -127,6 +132,43 @@ def _score_learned(tm, x: np.ndarray, burn: int, speeds=REC_SPEEDS, dtype=torch.
     mse = mse.reshape(K, V).double().numpy()
     best = mse.argmin(1)
     return mse[np.arange(K), best], np.asarray(speeds)[best]
+
+
+# Margin of the pruned scoring in units of the confidence's temperature τ (calibration
+# "mse_temperature"): a primitive dropped is > best + 30 τ, so its weight exp(−Δ/τ) in
+# recognize's confidence is < e^−30 ≈ 1e-13, and the K − 1 of them move the confidence < 1e-11.
+PRUNE_MARGIN_T = 30.0
+
+
+@dataclass
+class Scores:
+    mse: np.ndarray  # (K,) each learned PB's mse at its best speed; where not `exact`, a lower bound of it above best + margin
+    speed: np.ndarray  # (K,) that speed (REC_SPEEDS; the best one where `exact`)
+    exact: np.ndarray  # (K,) bool
+    steps: int  # candidate-steps run
+    full_steps: int  # candidate-steps of the full pass (_score_learned)
+
+
+@torch.no_grad()
+def _score_pruned(tm, x: np.ndarray, burn: int, margin: float, speeds=REC_SPEEDS, dtype=torch.float32) -> Scores:
+    """What _score_learned computes, by branch and bound (prune.py): the argmin and its speed, and
+    the mse of every primitive within `margin` of the best, are the full pass's (1e-6); the others
+    get a lower bound of theirs (> best + margin). Only r = 1 continues exactly across chunks."""
+    model = _scoring_model(tm, dtype)
+    K, V = len(tm.names), len(speeds)
+    Xv, n = _replayed(np.asarray(x, dtype=np.float64), speeds)
+    X = torch.as_tensor(Xv, dtype=dtype).repeat(K, 1, 1)  # (K*V,T,N): candidate k*V + v is PB k at speed v
+    pbo = tm.pb.to(dtype).repeat_interleave(V, 0)  # (K*V,P)
+    p = prune.pruned_mse(*gru.effective(model, pbo), X, np.tile(n - 1, K), burn, np.repeat(np.arange(K), V), margin)
+    val, ex = p.value.reshape(K, V), p.exact.reshape(K, V)
+    best = val.argmin(1)
+    ar = np.arange(K)
+    return Scores(mse=val[ar, best], speed=np.asarray(speeds)[best], exact=ex[ar, best], steps=p.steps,
+                  full_steps=p.full_steps)
+
+
+def _temperature(cal: dict) -> float:
+    return max(cal.get("mse_temperature", cal.get("sse_temperature", 1.0)), 1e-12)
 
 
 def _hold_ratio(X: torch.Tensor, burn: int, mse: float) -> float:
@@ -192,8 +234,8 @@ def infer_pb(tm, window, iters: int | None = None) -> tuple[np.ndarray, float]:
     X, burn = _window(tm, window)
     T = X.shape[0]
     dt, dev = X.dtype, X.device
-    if cfg.cell == "gru":  # the learned PB that predicts the window best, at its best speed
-        mse, _ = _score_learned(tm, X.cpu().numpy(), burn)
+    if cfg.cell == "gru":  # the learned PB that predicts the window best, at its best speed (margin 0: the argmin)
+        mse = _score_pruned(tm, X.cpu().numpy(), burn, margin=0.0).mse
         k = int(np.argmin(mse))
         return tm.pb[k].cpu().numpy(), math.sqrt(mse[k] / cfg.n_in)
     # starting points in u space: the learned PBs (inverse of eq.(1)), the centre, random ones
@@ -222,12 +264,13 @@ def infer_pb(tm, window, iters: int | None = None) -> tuple[np.ndarray, float]:
     return model.pb_output(u[best, 0]).cpu().numpy(), rmse
 
 
-def recognize(tm, window, raw: bool = False, full_names=None) -> Recognition:
+def recognize(tm, window, raw: bool = False, full_names=None, full_pass: bool = False) -> Recognition:
     """Name the motion in `window`.
 
     window: (T,N) scaled, or raw radians with raw=True (uses tm.scaling); with
     full_names (e.g. PALRO_JOINTS) the model's joints are picked by name out
-    of a wider (T, len(full_names)) array first.
+    of a wider (T, len(full_names)) array first. full_pass (gru): score every candidate to
+    the end (_score_learned), the reference the pruned scoring is checked and benched against.
     """
     x = np.asarray(window, dtype=np.float64)
     if full_names is not None or raw:
@@ -244,7 +287,13 @@ def recognize(tm, window, raw: bool = False, full_names=None) -> Recognition:
     speed = 1.0
     if tm.cfg.cell == "gru":
         X, burn = _window(tm, x)
-        mse_k, speed_k = _score_learned(tm, x, burn)  # (K,) each learned PB at its best replay speed
+        # (K,) each learned PB at its best replay speed; pruned: a primitive whose weight below
+        # would be < e^-30 gets a lower bound of its mse instead (weight < e^-30 too)
+        if full_pass:
+            mse_k, speed_k = _score_learned(tm, x, burn)
+        else:
+            sc = _score_pruned(tm, x, burn, margin=PRUNE_MARGIN_T * _temperature(cal))
+            mse_k, speed_k = sc.mse, sc.speed
         k = int(np.argmin(mse_k))  # the learned primitive that predicts the window best
         pb, speed = learned[k], float(speed_k[k])
         err = math.sqrt(mse_k[k] / tm.cfg.n_in)
@@ -252,7 +301,7 @@ def recognize(tm, window, raw: bool = False, full_names=None) -> Recognition:
         d = np.linalg.norm(learned - pb[None], axis=1)  # (K,)
         # tempered likelihood ratio over the learned PBs: two that predict the window about
         # equally well share the confidence (calibrated on the training takes' variants)
-        w = np.exp(-(mse_k - mse_k[k]) / max(cal.get("mse_temperature", cal.get("sse_temperature", 1.0)), 1e-12))
+        w = np.exp(-(mse_k - mse_k[k]) / _temperature(cal))
     else:
         pb, err = infer_pb(tm, x)
         d = np.linalg.norm(learned - pb[None], axis=1)  # (K,)
@@ -278,7 +327,7 @@ def calibrate(tm, takes, seed: int = 0, noise: float = 0.01) -> dict:
     dists, errs, own_sse, holds, motions, confused = [], [], [], [], [], 0
     for k, x in enumerate(takes):
         for v in [x] + variants(x, rng, noise=noise):
-            if tm.cfg.cell == "gru":
+            if tm.cfg.cell == "gru":  # the full pass: own_sse needs the own primitive's exact mse, named or not
                 X, burn = _window(tm, v)
                 mse_k, _ = _score_learned(tm, v, burn)
                 best = int(np.argmin(mse_k))
