@@ -13,7 +13,7 @@ PAGE = ROOT / "docs" / "benchmarks.md"
 BEGIN, END = "<!-- bench:begin -->", "<!-- bench:end -->"
 ORDER = [("robot", "Robot on the bus"), ("rnnpb", "RNNPB"), ("generator", "Generator stream"),
          ("act", "Playing on the robot"), ("coordinator", "Q-learning coordinator"), ("voice", "Voice listener"),
-         ("scale", "Scale"), ("viewer", "Live view"), ("soak", "Soak"), ("load", "Many clients"),
+         ("scale", "Scale"), ("fidelity", "Fidelity off the suite"), ("viewer", "Live view"), ("soak", "Soak"), ("load", "Many clients"),
          ("realtime", "Robot timing under load"), ("dxl_bus", "Dynamixel bus cycle"),
          ("dxl_latency", "Dynamixel target latency")]
 
