@@ -6,6 +6,7 @@ it after the benches; the README quotes only the headline figures, by hand.
 The site shows bench/results/NAME.md as bench/NAME.md (docs/hooks/palro_docs.py),
 so the links here are to that page."""
 
+import re
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -28,6 +29,8 @@ def opening(md: Path) -> str:
             if sections == 2:
                 lines.append(f"(… [the rest](bench/{md.stem}.md))")
                 break
+        # A result's pictures sit beside it, which the site shows under bench/.
+        line = re.sub(r"\]\(([^/():]+\.png)\)", r"](bench/\1)", line)
         lines.append("#" + line if line.startswith("#") else line)
     return "\n".join(lines).strip()
 
