@@ -44,7 +44,9 @@ def test_teach_record_learn_adds_the_take_to_the_model_and_the_robot_plays_it(st
                   r"([\d.]+) s", r.stdout.replace("\n", " "))
     assert m, r.stdout
     new_id, iterations, from_id, first_s = m.group(1), int(m.group(2)), m.group(3), float(m.group(4))
-    assert from_id == base and new_id != base and iterations == 200
+    # 200 asked for; the trainer's finishing check may go on by up to half as many while a
+    # primitive is off target (docs/rnnpb.md, "Off the suite"), and says how many it ran.
+    assert from_id == base and new_id != base and 200 <= iterations <= 300, r.stdout
     assert 0 < first_s < 240, r.stdout  # a number measured, end of the take -> the new primitive's first target
     with bus.open_session(stack.bus_config()) as s:
         model = fetch_model(s, "latest")
